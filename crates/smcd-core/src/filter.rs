@@ -1,0 +1,994 @@
+//! The SMCD particle filter over dropout masks.
+
+use std::sync::{Arc, Mutex};
+
+use faer::linalg::matmul::matmul;
+use faer::{Accum, MatMut, MatRef, Par};
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result, check_finite_f32, check_len};
+use crate::kernels::{accumulate_word, bias_relu_mask, dot, rows_dot, unpack_bits, with_simd};
+use crate::mlp::{Activation, Mask, MaskedMlp, Workspace, grow};
+use crate::resample::{Resampling, resample};
+use crate::rng::{Domain, Rng};
+
+/// Particles per work unit. Fixed, so that the particle batches handed to the matrix
+/// products (and hence every rounding) are the same whatever the number of threads.
+pub const CHUNK: usize = 128;
+
+/// Observation noise: one standard deviation for every output, or one per output.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum SigmaObs {
+    /// The same σ for every output.
+    Scalar(f64),
+    /// One σ per output.
+    PerOutput(Vec<f64>),
+}
+
+impl From<f64> for SigmaObs {
+    fn from(v: f64) -> Self {
+        SigmaObs::Scalar(v)
+    }
+}
+
+/// How the particles start.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MaskInit {
+    /// Every bit i.i.d. Bernoulli(1 - p), the training distribution (the default).
+    #[default]
+    Prior,
+    /// Every bit set.
+    AllOnes,
+}
+
+/// What the filter's `predict` uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PredictMode {
+    /// The network under the MMSE (weighted mean) mask (the default).
+    #[default]
+    Mmse,
+    /// The network under the MMSE mask rounded to {0, 1} (`> 0.5`).
+    Binarized,
+    /// The weighted mean of every particle's prediction.
+    Mixture,
+}
+
+impl PredictMode {
+    /// Parse `"mmse" | "binarized" | "mixture"`.
+    pub fn from_name(name: &str) -> Option<Self> {
+        match name {
+            "mmse" => Some(Self::Mmse),
+            "binarized" => Some(Self::Binarized),
+            "mixture" => Some(Self::Mixture),
+            _ => None,
+        }
+    }
+}
+
+/// Filter settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FilterConfig {
+    /// Number of particles `N`.
+    pub n_particles: usize,
+    /// Probability `q` that a bit flips in one transition.
+    pub flip_prob: f64,
+    /// Observation noise σ.
+    pub sigma_obs: SigmaObs,
+    /// Resampling scheme.
+    pub resampling: Resampling,
+    /// Resample when ESS < `ess_threshold · N` (1: every step, 0: never).
+    pub ess_threshold: f64,
+    /// Seed of every random stream.
+    pub seed: u64,
+    /// Initial masks.
+    pub init: MaskInit,
+}
+
+impl Default for FilterConfig {
+    fn default() -> Self {
+        FilterConfig {
+            n_particles: 100,
+            flip_prob: 0.01,
+            sigma_obs: SigmaObs::Scalar(0.05),
+            resampling: Resampling::Systematic,
+            ess_threshold: 1.0,
+            seed: 0,
+            init: MaskInit::Prior,
+        }
+    }
+}
+
+impl FilterConfig {
+    fn validate(&self, n_out: usize) -> Result<()> {
+        if self.n_particles == 0 {
+            return Err(Error::ZeroParticles);
+        }
+        if !(0.0..=1.0).contains(&self.flip_prob) {
+            return Err(Error::InvalidFlipProb {
+                value: self.flip_prob,
+            });
+        }
+        if !(0.0..=1.0).contains(&self.ess_threshold) {
+            return Err(Error::InvalidEssThreshold {
+                value: self.ess_threshold,
+            });
+        }
+        match &self.sigma_obs {
+            SigmaObs::Scalar(s) => check_sigma(*s)?,
+            SigmaObs::PerOutput(v) => {
+                check_len("sigma_obs length (n_out)", n_out, v.len())?;
+                for &s in v {
+                    check_sigma(s)?;
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+fn check_sigma(s: f64) -> Result<()> {
+    if s.is_finite() && s > 0.0 {
+        Ok(())
+    } else {
+        Err(Error::InvalidSigma { value: s })
+    }
+}
+
+/// What one [`SmcdFilter::step`] did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepReport {
+    /// Effective sample size `1 / Σ w²` after weighting, before resampling.
+    pub ess: f64,
+    /// `log p(z_t | z_{1:t-1})` estimated by this step.
+    pub log_evidence_increment: f64,
+    /// The largest particle log-likelihood (very negative: every particle fits badly).
+    pub max_log_likelihood: f64,
+    /// Whether the particles were resampled.
+    pub resampled: bool,
+}
+
+/// Per-thread scratch for forwarding a chunk of particles.
+#[derive(Debug, Default)]
+struct ChunkScratch {
+    gathered: Vec<f32>,
+    act_a: Vec<f32>,
+    act_b: Vec<f32>,
+    mbuf: Vec<f32>,
+}
+
+/// What every particle shares in one forward pass at input `x`.
+#[derive(Debug, Default)]
+struct Shared {
+    /// Values of the layers before the first masked activation.
+    prefix_buf: Vec<f32>,
+    /// Hidden activation `k0` (unmasked value), the input of the first masked layer.
+    h: Vec<f32>,
+    /// Active units of `h` (nonzero), positions within the activation.
+    active: Vec<u32>,
+    /// `W_{k0+1}[:, active] · diag(h[active] / (1 - p))`, row-major.
+    w_active: Vec<f32>,
+    /// `h[active] / (1 - p)`.
+    folded: Vec<f32>,
+    /// Lookup table `[group][pattern][out]` when the first masked layer feeds the output.
+    lut: Vec<f32>,
+    lut_bits: u32,
+}
+
+/// Bit-packed particle masks: particle `n` owns words `n·W .. (n+1)·W`.
+#[derive(Debug, Clone)]
+struct MaskSet {
+    words: Vec<u64>,
+    words_per: usize,
+}
+
+impl MaskSet {
+    fn particle(&self, n: usize) -> &[u64] {
+        &self.words[n * self.words_per..(n + 1) * self.words_per]
+    }
+}
+
+#[inline]
+fn bit(words: &[u64], i: usize) -> bool {
+    (words[i >> 6] >> (i & 63)) & 1 == 1
+}
+
+/// A bootstrap particle filter over the dropout masks of a [`MaskedMlp`].
+///
+/// Each step flips every mask bit with probability `q`, weights each particle by the
+/// Gaussian likelihood of the observation under its masked network, updates the
+/// estimates (MMSE mask, mixture prediction, ESS, log evidence) and resamples when the
+/// ESS falls below `τN`. Steps are deterministic functions of `(seed, step index)`,
+/// bit-identical for any number of threads, and allocate nothing once the filter exists.
+#[derive(Debug)]
+pub struct SmcdFilter {
+    model: Arc<MaskedMlp>,
+    config: FilterConfig,
+    d: usize,
+    words_per: usize,
+    inv_var: Vec<f64>,
+    log_norm: f64,
+    front: MaskSet,
+    back: MaskSet,
+    log_w: Vec<f64>,
+    new_log_w: Vec<f64>,
+    weights: Vec<f64>,
+    preds: Vec<f32>,
+    ancestors: Vec<usize>,
+    mmse: Vec<f32>,
+    mixture: Vec<f32>,
+    ess: f64,
+    log_evidence: f64,
+    steps: u64,
+    shared: Shared,
+    slots: Vec<Mutex<ChunkScratch>>,
+    predict_ws: Workspace,
+    binarized: Vec<f32>,
+}
+
+impl SmcdFilter {
+    /// A filter for `model` with `config`; particles start as `config.init` says.
+    pub fn new(model: impl Into<Arc<MaskedMlp>>, config: FilterConfig) -> Result<Self> {
+        let model = model.into();
+        config.validate(model.n_out())?;
+        let d = model.mask_dim();
+        if d == 0 {
+            return Err(Error::EmptyMaskLayout);
+        }
+        let n = config.n_particles;
+        let words_per = d.div_ceil(64);
+        let n_out = model.n_out();
+        let mut f = SmcdFilter {
+            model,
+            d,
+            words_per,
+            inv_var: vec![0.0; n_out],
+            log_norm: 0.0,
+            front: MaskSet {
+                words: vec![0; n * words_per],
+                words_per,
+            },
+            back: MaskSet {
+                words: vec![0; n * words_per],
+                words_per,
+            },
+            log_w: vec![-(n as f64).ln(); n],
+            new_log_w: vec![0.0; n],
+            weights: vec![1.0 / n as f64; n],
+            preds: vec![0.0; n * n_out],
+            ancestors: vec![0; n],
+            mmse: vec![0.0; d],
+            mixture: vec![0.0; n_out],
+            ess: n as f64,
+            log_evidence: 0.0,
+            steps: 0,
+            shared: Shared::default(),
+            slots: Vec::new(),
+            predict_ws: Workspace::default(),
+            binarized: vec![0.0; d],
+            config,
+        };
+        f.set_noise_constants();
+        f.init_masks();
+        f.ensure_slots();
+        Ok(f)
+    }
+
+    fn set_noise_constants(&mut self) {
+        let n_out = self.model.n_out();
+        let mut log_norm = -0.5 * n_out as f64 * (2.0 * std::f64::consts::PI).ln();
+        for o in 0..n_out {
+            let s = match &self.config.sigma_obs {
+                SigmaObs::Scalar(s) => *s,
+                SigmaObs::PerOutput(v) => v[o],
+            };
+            self.inv_var[o] = 1.0 / (s * s);
+            log_norm -= s.ln();
+        }
+        self.log_norm = log_norm;
+    }
+
+    fn init_masks(&mut self) {
+        let (d, wp) = (self.d, self.words_per);
+        let keep = 1.0 - f64::from(self.model.dropout());
+        let seed = self.config.seed;
+        let init = self.config.init;
+        for (n, words) in self.front.words.chunks_exact_mut(wp).enumerate() {
+            words.fill(0);
+            let mut rng = Rng::stream(seed, Domain::Init, 0, n as u64);
+            for i in 0..d {
+                let on = match init {
+                    MaskInit::AllOnes => true,
+                    MaskInit::Prior => rng.uniform() < keep,
+                };
+                if on {
+                    words[i >> 6] |= 1 << (i & 63);
+                }
+            }
+        }
+        self.reset_weights_uniform();
+    }
+
+    fn reset_weights_uniform(&mut self) {
+        let n = self.config.n_particles;
+        self.log_w.fill(-(n as f64).ln());
+        self.weights.fill(1.0 / n as f64);
+        self.ess = n as f64;
+        let (front, weights) = (&self.front, &self.weights);
+        weighted_mask_mean(front, weights, self.d, &mut self.mmse);
+    }
+
+    fn ensure_slots(&mut self) {
+        #[cfg(feature = "parallel")]
+        let want = rayon::current_num_threads().max(1);
+        #[cfg(not(feature = "parallel"))]
+        let want = 1;
+        while self.slots.len() < want {
+            self.slots.push(Mutex::new(ChunkScratch::default()));
+        }
+    }
+
+    /// The model the filter adapts.
+    pub fn model(&self) -> &Arc<MaskedMlp> {
+        &self.model
+    }
+    /// The configuration.
+    pub fn config(&self) -> &FilterConfig {
+        &self.config
+    }
+    /// Number of particles `N`.
+    pub fn n_particles(&self) -> usize {
+        self.config.n_particles
+    }
+    /// Mask dimension `D`.
+    pub fn mask_dim(&self) -> usize {
+        self.d
+    }
+    /// Steps taken so far.
+    pub fn steps(&self) -> u64 {
+        self.steps
+    }
+    /// Normalised particle weights.
+    pub fn weights(&self) -> &[f64] {
+        &self.weights
+    }
+    /// Normalised log-weights (`log Σ exp = 0`).
+    pub fn log_weights(&self) -> &[f64] {
+        &self.log_w
+    }
+    /// Effective sample size of the last weighting (`N` before the first step).
+    pub fn ess(&self) -> f64 {
+        self.ess
+    }
+    /// Accumulated log evidence `log p(z_{1:t})`.
+    pub fn log_evidence(&self) -> f64 {
+        self.log_evidence
+    }
+    /// The MMSE mask: the weighted mean of the particle masks at the last step's
+    /// weighting (before resampling); the particles' mean before the first step.
+    pub fn mmse_mask(&self) -> &[f32] {
+        &self.mmse
+    }
+    /// The weighted mean of the particles' predictions at the last step's input.
+    pub fn mixture_prediction(&self) -> &[f32] {
+        &self.mixture
+    }
+    /// Whether bit `i` of particle `n`'s mask is set.
+    pub fn mask_bit(&self, n: usize, i: usize) -> bool {
+        assert!(
+            n < self.config.n_particles && i < self.d,
+            "mask_bit index out of range"
+        );
+        bit(self.front.particle(n), i)
+    }
+    /// Particle `n`'s packed mask words (bit `i` of the mask is bit `i % 64` of word `i / 64`).
+    pub fn mask_words(&self, n: usize) -> &[u64] {
+        self.front.particle(n)
+    }
+    /// Every particle's mask as `N × D` row-major 0/1 bytes.
+    pub fn masks_to_bytes(&self, out: &mut [u8]) -> Result<()> {
+        check_len(
+            "masks buffer length (n_particles * mask_dim)",
+            self.config.n_particles * self.d,
+            out.len(),
+        )?;
+        for (n, row) in out.chunks_exact_mut(self.d).enumerate() {
+            let words = self.front.particle(n);
+            for (i, v) in row.iter_mut().enumerate() {
+                *v = u8::from(bit(words, i));
+            }
+        }
+        Ok(())
+    }
+
+    /// Replace every particle's mask (warm start): `masks` is `N × D` row-major, nonzero
+    /// meaning "unit kept". Weights become uniform and the MMSE mask their mean.
+    pub fn set_masks(&mut self, masks: &[u8]) -> Result<()> {
+        check_len(
+            "masks length (n_particles * mask_dim)",
+            self.config.n_particles * self.d,
+            masks.len(),
+        )?;
+        let (d, wp) = (self.d, self.words_per);
+        for (words, row) in self
+            .front
+            .words
+            .chunks_exact_mut(wp)
+            .zip(masks.chunks_exact(d))
+        {
+            words.fill(0);
+            for (i, &v) in row.iter().enumerate() {
+                if v != 0 {
+                    words[i >> 6] |= 1 << (i & 63);
+                }
+            }
+        }
+        self.reset_weights_uniform();
+        Ok(())
+    }
+
+    /// Change the observation noise (validated; unchanged on error).
+    pub fn set_sigma_obs(&mut self, sigma_obs: SigmaObs) -> Result<()> {
+        let mut c = self.config.clone();
+        c.sigma_obs = sigma_obs;
+        c.validate(self.model.n_out())?;
+        self.config = c;
+        self.set_noise_constants();
+        Ok(())
+    }
+
+    /// Change the flip probability (validated; unchanged on error).
+    pub fn set_flip_prob(&mut self, flip_prob: f64) -> Result<()> {
+        if !(0.0..=1.0).contains(&flip_prob) {
+            return Err(Error::InvalidFlipProb { value: flip_prob });
+        }
+        self.config.flip_prob = flip_prob;
+        Ok(())
+    }
+
+    /// One filter step on input `x` (length `n_in`) and observation `z` (length `n_out`).
+    ///
+    /// On error (bad lengths, non-finite values, every likelihood non-finite) the filter
+    /// is left exactly as it was.
+    pub fn step(&mut self, x: &[f32], z: &[f32]) -> Result<StepReport> {
+        let model = Arc::clone(&self.model);
+        check_len("input length (n_in)", model.n_in(), x.len())?;
+        check_len("observation length (n_out)", model.n_out(), z.len())?;
+        check_finite_f32("input", x)?;
+        check_finite_f32("observation", z)?;
+        self.ensure_slots();
+        let n = self.config.n_particles;
+        let n_out = model.n_out();
+
+        // 1–2. Transition into the back buffer, then forward every particle at x.
+        self.shared.prepare(&model, x);
+        let step = self.steps;
+        let q = self.config.flip_prob;
+        let seed = self.config.seed;
+        let d = self.d;
+        {
+            let shared = &self.shared;
+            let slots = &self.slots;
+            let front = &self.front.words;
+            let wp = self.words_per;
+            let model = &*model;
+            let work = |c: usize, back: &mut [u64], preds: &mut [f32]| {
+                let first = c * CHUNK;
+                let count = back.len() / wp;
+                back.copy_from_slice(&front[first * wp..(first + count) * wp]);
+                for (k, words) in back.chunks_exact_mut(wp).enumerate() {
+                    flip_bits(words, d, q, seed, step, (first + k) as u64);
+                }
+                let mut scratch = lock_slot(slots);
+                forward_chunk(model, shared, back, wp, count, preds, &mut scratch);
+            };
+            for_each_chunk(&mut self.back.words, wp, &mut self.preds, n_out, work);
+        }
+
+        // 3. Log-likelihoods and normalisation in log space.
+        let mut max = f64::NEG_INFINITY;
+        for i in 0..n {
+            let y = &self.preds[i * n_out..(i + 1) * n_out];
+            let mut sq = 0.0;
+            for o in 0..n_out {
+                let e = f64::from(z[o]) - f64::from(y[o]);
+                sq += e * e * self.inv_var[o];
+            }
+            let ll = self.log_norm - 0.5 * sq;
+            let ll = if ll.is_nan() { f64::NEG_INFINITY } else { ll };
+            max = max.max(ll);
+            self.new_log_w[i] = self.log_w[i] + ll;
+        }
+        if max == f64::NEG_INFINITY {
+            return Err(Error::AllLikelihoodsNonFinite);
+        }
+        let lse = log_sum_exp(&self.new_log_w);
+        let mut sum_sq = 0.0;
+        for i in 0..n {
+            let lw = self.new_log_w[i] - lse;
+            self.log_w[i] = lw;
+            let w = lw.exp();
+            self.weights[i] = w;
+            sum_sq += w * w;
+        }
+        self.ess = 1.0 / sum_sq;
+        self.log_evidence += lse;
+        self.steps += 1;
+
+        // 4. Estimates at this weighting.
+        weighted_mask_mean(&self.back, &self.weights, d, &mut self.mmse);
+        weighted_prediction(&self.preds, &self.weights, n_out, &mut self.mixture);
+
+        // 5. Resample (back → front through the ancestors) or keep (swap buffers).
+        let resampled = self.ess < self.config.ess_threshold * n as f64;
+        if resampled {
+            let mut rng = Rng::stream(seed, Domain::Resample, step, 0);
+            resample(
+                self.config.resampling,
+                &self.weights,
+                &mut rng,
+                &mut self.ancestors,
+            );
+            copy_ancestors(
+                &self.back.words,
+                &mut self.front.words,
+                &self.ancestors,
+                self.words_per,
+            );
+            self.log_w.fill(-(n as f64).ln());
+            self.weights.fill(1.0 / n as f64);
+        } else {
+            std::mem::swap(&mut self.front, &mut self.back);
+        }
+        Ok(StepReport {
+            ess: self.ess,
+            log_evidence_increment: lse,
+            max_log_likelihood: max,
+            resampled,
+        })
+    }
+
+    /// Predict at `x` (length `n_in`) into `out` (length `n_out`).
+    pub fn predict_into(&mut self, x: &[f32], mode: PredictMode, out: &mut [f32]) -> Result<()> {
+        let model = Arc::clone(&self.model);
+        check_len("input length (n_in)", model.n_in(), x.len())?;
+        check_len("output length (n_out)", model.n_out(), out.len())?;
+        check_finite_f32("input", x)?;
+        match mode {
+            PredictMode::Mmse => {
+                model.forward_into(x, 1, Mask::Shared(&self.mmse), out, &mut self.predict_ws)
+            }
+            PredictMode::Binarized => {
+                for (b, &m) in self.binarized.iter_mut().zip(&self.mmse) {
+                    *b = if m > 0.5 { 1.0 } else { 0.0 };
+                }
+                model.forward_into(
+                    x,
+                    1,
+                    Mask::Shared(&self.binarized),
+                    out,
+                    &mut self.predict_ws,
+                )
+            }
+            PredictMode::Mixture => {
+                self.forward_particles(x);
+                weighted_prediction(&self.preds, &self.weights, model.n_out(), out);
+                Ok(())
+            }
+        }
+    }
+
+    /// Every particle's prediction at `x`, written `N × n_out` row-major into `out`.
+    /// The particles are not changed.
+    pub fn predict_particles_into(&mut self, x: &[f32], out: &mut [f32]) -> Result<()> {
+        check_len("input length (n_in)", self.model.n_in(), x.len())?;
+        check_finite_f32("input", x)?;
+        check_len(
+            "output length (n_particles * n_out)",
+            self.config.n_particles * self.model.n_out(),
+            out.len(),
+        )?;
+        self.forward_particles(x);
+        out.copy_from_slice(&self.preds);
+        Ok(())
+    }
+
+    /// Forward the current particles (front buffer) at `x` into `self.preds`.
+    fn forward_particles(&mut self, x: &[f32]) {
+        let model = Arc::clone(&self.model);
+        self.ensure_slots();
+        self.shared.prepare(&model, x);
+        let n_out = model.n_out();
+        let shared = &self.shared;
+        let slots = &self.slots;
+        let wp = self.words_per;
+        let front = &self.front.words;
+        let model = &*model;
+        let work = |c: usize, _back: &mut [u64], preds: &mut [f32]| {
+            let first = c * CHUNK;
+            let count = preds.len() / n_out;
+            let masks = &front[first * wp..(first + count) * wp];
+            let mut scratch = lock_slot(slots);
+            forward_chunk(model, shared, masks, wp, count, preds, &mut scratch);
+        };
+        for_each_chunk(&mut self.back.words, wp, &mut self.preds, n_out, work);
+    }
+
+    /// Predict at `x`, allocating the output.
+    pub fn predict(&mut self, x: &[f32], mode: PredictMode) -> Result<Vec<f32>> {
+        let mut out = vec![0.0; self.model.n_out()];
+        self.predict_into(x, mode, &mut out)?;
+        Ok(out)
+    }
+
+    /// The input Jacobian at `x` under the MMSE mask, row-major `n_out × n_in`.
+    pub fn jacobian_into(&mut self, x: &[f32], jac: &mut [f32]) -> Result<()> {
+        let model = Arc::clone(&self.model);
+        model.input_jacobian_into(x, Mask::Shared(&self.mmse), jac, &mut self.predict_ws)
+    }
+}
+
+fn lock_slot(slots: &[Mutex<ChunkScratch>]) -> std::sync::MutexGuard<'_, ChunkScratch> {
+    #[cfg(feature = "parallel")]
+    let i = rayon::current_thread_index().unwrap_or(0) % slots.len();
+    #[cfg(not(feature = "parallel"))]
+    let i = 0;
+    // A worker runs one chunk at a time and chunks never call back into rayon, so the
+    // slot of the current thread is free; poisoning only follows a panic (a bug).
+    slots[i].lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// Run `work(chunk index, back words of the chunk, predictions of the chunk)` over fixed
+/// chunks of `CHUNK` particles, in parallel when the `parallel` feature is on.
+fn for_each_chunk<F>(back: &mut [u64], wp: usize, preds: &mut [f32], n_out: usize, work: F)
+where
+    F: Fn(usize, &mut [u64], &mut [f32]) + Sync,
+{
+    #[cfg(feature = "parallel")]
+    {
+        use rayon::prelude::*;
+        if back.len() > CHUNK * wp {
+            back.par_chunks_mut(CHUNK * wp)
+                .zip(preds.par_chunks_mut(CHUNK * n_out))
+                .enumerate()
+                .for_each(|(c, (b, p))| work(c, b, p));
+            return;
+        }
+    }
+    for (c, (b, p)) in back
+        .chunks_mut(CHUNK * wp)
+        .zip(preds.chunks_mut(CHUNK * n_out))
+        .enumerate()
+    {
+        work(c, b, p);
+    }
+}
+
+fn copy_ancestors(src: &[u64], dst: &mut [u64], ancestors: &[usize], wp: usize) {
+    let copy = |c: usize, dst: &mut [u64]| {
+        for (k, words) in dst.chunks_exact_mut(wp).enumerate() {
+            let a = ancestors[c * CHUNK + k];
+            words.copy_from_slice(&src[a * wp..(a + 1) * wp]);
+        }
+    };
+    #[cfg(feature = "parallel")]
+    {
+        use rayon::prelude::*;
+        if dst.len() > CHUNK * wp {
+            dst.par_chunks_mut(CHUNK * wp)
+                .enumerate()
+                .for_each(|(c, d)| copy(c, d));
+            return;
+        }
+    }
+    for (c, d) in dst.chunks_mut(CHUNK * wp).enumerate() {
+        copy(c, d);
+    }
+}
+
+/// Flip each of the first `d` bits independently with probability `q`, visiting only the
+/// flipped positions: the gap to the next flip is geometric, `⌊ln U / ln(1 - q)⌋`.
+#[inline]
+pub(crate) fn flip_bits(words: &mut [u64], d: usize, q: f64, seed: u64, step: u64, particle: u64) {
+    if q <= 0.0 {
+        return;
+    }
+    let mut rng = Rng::stream(seed, Domain::Transition, step, particle);
+    if q >= 1.0 {
+        for i in 0..d {
+            words[i >> 6] ^= 1 << (i & 63);
+        }
+        return;
+    }
+    let inv_log = 1.0 / (-q).ln_1p();
+    let mut pos = 0usize;
+    loop {
+        let skip = (rng.uniform_open0().ln() * inv_log).floor();
+        if skip >= (d - pos) as f64 {
+            return;
+        }
+        pos += skip as usize;
+        words[pos >> 6] ^= 1 << (pos & 63);
+        pos += 1;
+        if pos >= d {
+            return;
+        }
+    }
+}
+
+fn log_sum_exp(v: &[f64]) -> f64 {
+    let max = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let s: f64 = v.iter().map(|&x| (x - max).exp()).sum();
+    max + s.ln()
+}
+
+fn weighted_prediction(preds: &[f32], weights: &[f64], n_out: usize, out: &mut [f32]) {
+    for o in 0..n_out {
+        let mut s = 0.0f64;
+        for (i, &w) in weights.iter().enumerate() {
+            s += w * f64::from(preds[i * n_out + o]);
+        }
+        out[o] = s as f32;
+    }
+}
+
+/// `out[j] = Σ_n w_n m_n[j]`, parallel over 64-bit word columns, each summed over the
+/// particles in order (so the result does not depend on the thread count).
+fn weighted_mask_mean(masks: &MaskSet, weights: &[f64], d: usize, out: &mut [f32]) {
+    let wp = masks.words_per;
+    let column = |w: usize, out: &mut [f32]| {
+        let mut acc = [0.0f64; 64];
+        with_simd(
+            #[inline(always)]
+            || {
+                for (n, &wn) in weights.iter().enumerate() {
+                    let word = masks.words[n * wp + w];
+                    if word != 0 && wn != 0.0 {
+                        accumulate_word(&mut acc, word, wn);
+                    }
+                }
+            },
+        );
+        for (o, a) in out.iter_mut().zip(acc) {
+            *o = a as f32;
+        }
+    };
+    #[cfg(feature = "parallel")]
+    {
+        use rayon::prelude::*;
+        if weights.len() * wp >= 8192 {
+            out[..d]
+                .par_chunks_mut(64)
+                .enumerate()
+                .for_each(|(w, o)| column(w, o));
+            return;
+        }
+    }
+    for (w, o) in out[..d].chunks_mut(64).enumerate() {
+        column(w, o);
+    }
+}
+
+impl Shared {
+    /// Compute what all particles share at `x`: the unmasked prefix, the active units of
+    /// the first masked activation and either the folded weights or the lookup table.
+    fn prepare(&mut self, model: &MaskedMlp, x: &[f32]) {
+        let first = model.layout.entries()[0];
+        let k0 = first.layer;
+        // Layers 0..=k0 are unmasked up to activation k0.
+        grow(&mut self.prefix_buf, model.max_width());
+        grow(&mut self.h, model.max_width());
+        {
+            let mut cur_len = model.n_in();
+            self.prefix_buf[..cur_len].copy_from_slice(x);
+            for l in 0..=k0 {
+                let layer = &model.layers[l];
+                let h = &mut self.h[..layer.n_out];
+                rows_dot(
+                    &layer.weight,
+                    layer.n_out,
+                    layer.n_in,
+                    &self.prefix_buf[..cur_len],
+                    1,
+                    h,
+                );
+                for (v, &b) in h.iter_mut().zip(&layer.bias) {
+                    *v = model.activation.apply(*v + b);
+                }
+                cur_len = layer.n_out;
+                self.prefix_buf[..cur_len].copy_from_slice(h);
+            }
+        }
+        let width = first.width;
+        let scale = model.mask_scale();
+        let next = &model.layers[k0 + 1];
+        let only_output = k0 + 1 == model.layers.len() - 1;
+        if only_output {
+            // y = b + Σ_j W[:, j] h_j s m_j: tabulate partial sums over groups of bits.
+            let n_out = next.n_out;
+            let bits: u32 = 8;
+            let patterns = 1usize << bits;
+            let groups = width.div_ceil(bits as usize);
+            self.lut_bits = bits;
+            grow(&mut self.lut, groups * patterns * n_out);
+            let w = &next.weight;
+            let h = &self.h;
+            for g in 0..groups {
+                let table = &mut self.lut[g * patterns * n_out..(g + 1) * patterns * n_out];
+                table[..n_out].fill(0.0);
+                for p in 1..patterns {
+                    let low = p.trailing_zeros() as usize;
+                    let j = g * bits as usize + low;
+                    let prev = p & (p - 1);
+                    for o in 0..n_out {
+                        let v = if j < width {
+                            w[o * width + j] * h[j] * scale
+                        } else {
+                            0.0
+                        };
+                        table[p * n_out + o] = table[prev * n_out + o] + v;
+                    }
+                }
+            }
+        } else {
+            self.active.clear();
+            for (j, &v) in self.h[..width].iter().enumerate() {
+                if v != 0.0 {
+                    self.active.push(j as u32);
+                }
+            }
+            let na = self.active.len();
+            grow(&mut self.w_active, next.n_out * na);
+            grow(&mut self.folded, na);
+            for (f, &j) in self.folded.iter_mut().zip(&self.active) {
+                *f = self.h[j as usize] * scale;
+            }
+            // Row-major n_next × na: row o holds W[o, active] scaled.
+            for o in 0..next.n_out {
+                let src = &next.weight[o * width..(o + 1) * width];
+                let dst = &mut self.w_active[o * na..(o + 1) * na];
+                for ((d, &j), &f) in dst.iter_mut().zip(&self.active).zip(&self.folded[..na]) {
+                    *d = src[j as usize] * f;
+                }
+            }
+        }
+    }
+}
+
+/// Forward `count` particles whose packed masks are `masks` (`count × wp` words) at the
+/// input prepared in `shared`, writing `count × n_out` predictions.
+fn forward_chunk(
+    model: &MaskedMlp,
+    shared: &Shared,
+    masks: &[u64],
+    wp: usize,
+    count: usize,
+    preds: &mut [f32],
+    s: &mut ChunkScratch,
+) {
+    let layout = model.layout.entries();
+    let first = layout[0];
+    let k0 = first.layer;
+    let n_layers = model.layers.len();
+    let next = &model.layers[k0 + 1];
+    let n_out = model.n_out();
+    if k0 + 1 == n_layers - 1 {
+        let bits = shared.lut_bits as usize;
+        let patterns = 1usize << bits;
+        let groups = first.width.div_ceil(bits);
+        let lut = &shared.lut;
+        let per_word = 64 / bits;
+        let mask_bits = (1u64 << bits) - 1;
+        for (k, y) in preds.chunks_exact_mut(n_out).enumerate().take(count) {
+            y.copy_from_slice(&next.bias);
+            let words = &masks[k * wp..(k + 1) * wp];
+            for g in 0..groups {
+                let word = words[g / per_word];
+                let p = ((word >> ((g % per_word) * bits)) & mask_bits) as usize;
+                let row = &lut[(g * patterns + p) * n_out..(g * patterns + p + 1) * n_out];
+                for (a, &v) in y.iter_mut().zip(row) {
+                    *a += v;
+                }
+            }
+        }
+        return;
+    }
+    // Gather the active bits of the first masked activation as 0/1 columns.
+    let active = &shared.active;
+    let na = active.len();
+    let mw = model.max_width();
+    grow(&mut s.gathered, na * CHUNK);
+    grow(&mut s.act_a, mw * CHUNK);
+    grow(&mut s.act_b, mw * CHUNK);
+    grow(&mut s.mbuf, mw);
+    let off = first.offset;
+    for k in 0..count {
+        let words = &masks[k * wp..(k + 1) * wp];
+        let col = &mut s.gathered[k * na..(k + 1) * na];
+        for (v, &j) in col.iter_mut().zip(active) {
+            *v = if bit(words, off + j as usize) {
+                1.0
+            } else {
+                0.0
+            };
+        }
+    }
+    // Layer k0+1 from the folded weights.
+    matmul(
+        MatMut::from_column_major_slice_mut(&mut s.act_a[..next.n_out * count], next.n_out, count),
+        Accum::Replace,
+        MatRef::from_row_major_slice(&shared.w_active[..next.n_out * na], next.n_out, na),
+        MatRef::from_column_major_slice(&s.gathered[..na * count], na, count),
+        1.0f32,
+        Par::Seq,
+    );
+    let scale = model.mask_scale();
+    let act = model.activation;
+    let mut l = k0 + 1;
+    loop {
+        let layer = &model.layers[l];
+        let width = layer.n_out;
+        let z = &mut s.act_a[..width * count];
+        if l == n_layers - 1 {
+            for (y, col) in preds
+                .chunks_exact_mut(width)
+                .zip(z.chunks_exact(width))
+                .take(count)
+            {
+                for ((v, &zv), &b) in y.iter_mut().zip(col).zip(&layer.bias) {
+                    *v = zv + b;
+                }
+            }
+            return;
+        }
+        // Activation and mask of hidden activation l, per particle column.
+        let entry = model.layout.entry_for(l);
+        for (k, col) in z.chunks_exact_mut(width).enumerate().take(count) {
+            match (entry, act) {
+                (Some(e), Activation::Relu) => {
+                    let m = &mut s.mbuf[..width];
+                    unpack_bits(&masks[k * wp..(k + 1) * wp], e.offset, m);
+                    bias_relu_mask(col, &layer.bias, m, scale);
+                }
+                (Some(e), _) => {
+                    let m = &mut s.mbuf[..width];
+                    unpack_bits(&masks[k * wp..(k + 1) * wp], e.offset, m);
+                    for ((v, &b), &mj) in col.iter_mut().zip(&layer.bias).zip(m.iter()) {
+                        *v = act.apply(*v + b) * (mj * scale);
+                    }
+                }
+                (None, _) => {
+                    for (v, &b) in col.iter_mut().zip(&layer.bias) {
+                        *v = act.apply(*v + b);
+                    }
+                }
+            }
+        }
+        let nl = &model.layers[l + 1];
+        if l + 1 == n_layers - 1 && nl.n_out <= 8 {
+            // A narrow output layer: dot products beat a matrix product with 2 rows.
+            for (y, col) in preds
+                .chunks_exact_mut(nl.n_out)
+                .zip(z.chunks_exact(width))
+                .take(count)
+            {
+                for (o, v) in y.iter_mut().enumerate() {
+                    *v = dot(&nl.weight[o * width..(o + 1) * width], col) + nl.bias[o];
+                }
+            }
+            return;
+        }
+        matmul(
+            MatMut::from_column_major_slice_mut(&mut s.act_b[..nl.n_out * count], nl.n_out, count),
+            Accum::Replace,
+            nl.w(),
+            MatRef::from_column_major_slice(&s.act_a[..width * count], width, count),
+            1.0f32,
+            Par::Seq,
+        );
+        std::mem::swap(&mut s.act_a, &mut s.act_b);
+        l += 1;
+    }
+}

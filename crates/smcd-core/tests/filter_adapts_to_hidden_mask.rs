@@ -1,0 +1,62 @@
+//! The filter adapts: observations come from the network under a hidden "true" mask; after
+//! some steps the MMSE-mask prediction error on new inputs is far below the eval-mode error.
+
+mod common;
+
+use common::{naive_forward, normals, random_model};
+use smcd_core::rng::Rng;
+use smcd_core::{Activation, FilterConfig, Mask, MaskSpec, PredictMode, SmcdFilter};
+
+fn adapt(spec: MaskSpec, seed: u64) -> (f64, f64) {
+    let model = random_model(seed, &[2, 64, 64, 2], spec, 0.5, Activation::Relu);
+    let d = model.mask_dim();
+    let mut rng = Rng::from_seed(seed + 1);
+    let truth: Vec<f64> = (0..d)
+        .map(|_| f64::from(u8::from(rng.uniform() < 0.5)))
+        .collect();
+    let cfg = FilterConfig {
+        n_particles: 1000,
+        flip_prob: 0.005,
+        sigma_obs: 0.1.into(),
+        seed,
+        ..Default::default()
+    };
+    let mut f = SmcdFilter::new(model.clone(), cfg).unwrap();
+    for t in 0..60 {
+        let x = normals(seed * 1000 + t, 2);
+        let x64: Vec<f64> = x.iter().map(|&v| f64::from(v)).collect();
+        let y = naive_forward(&model, &x64, Some(&truth));
+        let noise = normals(seed * 2000 + t, 2);
+        let z: Vec<f32> = y
+            .iter()
+            .zip(&noise)
+            .map(|(v, e)| (*v + 0.05 * f64::from(*e)) as f32)
+            .collect();
+        f.step(&x, &z).unwrap();
+    }
+    let (mut err_smcd, mut err_eval) = (0.0, 0.0);
+    for t in 0..200 {
+        let x = normals(seed * 3000 + t, 2);
+        let x64: Vec<f64> = x.iter().map(|&v| f64::from(v)).collect();
+        let y = naive_forward(&model, &x64, Some(&truth));
+        let p = f.predict(&x, PredictMode::Mmse).unwrap();
+        let e = model.forward(&x, 1, Mask::Eval).unwrap();
+        for o in 0..2 {
+            err_smcd += (f64::from(p[o]) - y[o]).powi(2);
+            err_eval += (f64::from(e[o]) - y[o]).powi(2);
+        }
+    }
+    (err_smcd / 400.0, err_eval / 400.0)
+}
+
+#[test]
+fn mmse_prediction_beats_eval_mode_last_layout() {
+    let (smcd, eval) = adapt(MaskSpec::Last, 1);
+    assert!(smcd < 0.2 * eval, "SMCD MSE {smcd} vs eval-mode MSE {eval}");
+}
+
+#[test]
+fn mmse_prediction_beats_eval_mode_all_layout() {
+    let (smcd, eval) = adapt(MaskSpec::All, 2);
+    assert!(smcd < 0.2 * eval, "SMCD MSE {smcd} vs eval-mode MSE {eval}");
+}

@@ -1,0 +1,88 @@
+//! A counting global allocator shows zero heap allocations over 100 steady-state steps
+//! (with predictions and Jacobians, as a control loop makes them), on a multi-threaded
+//! pool and single-threaded, for both mask layouts.
+
+mod common;
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+
+use common::{normals, random_model};
+use smcd_core::{Activation, FilterConfig, MaskSpec, PredictMode, SmcdFilter};
+
+struct Counting;
+
+static COUNTING: AtomicBool = AtomicBool::new(false);
+static ALLOCS: AtomicUsize = AtomicUsize::new(0);
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if COUNTING.load(Ordering::SeqCst) {
+            ALLOCS.fetch_add(1, Ordering::SeqCst);
+        }
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        if COUNTING.load(Ordering::SeqCst) {
+            ALLOCS.fetch_add(1, Ordering::SeqCst);
+        }
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn count_allocations(threads: usize, spec: MaskSpec) -> usize {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap();
+    pool.install(|| {
+        let model = random_model(9, &[2, 128, 128, 2], spec, 0.5, Activation::Relu);
+        let cfg = FilterConfig {
+            n_particles: 600,
+            ..Default::default()
+        };
+        let mut f = SmcdFilter::new(model, cfg).unwrap();
+        let xs = normals(1, 220);
+        let zs = normals(2, 220);
+        let mut y = [0.0f32; 2];
+        let mut jac = [0.0f32; 4];
+        let mut run = |f: &mut SmcdFilter, t: usize| {
+            f.step(&xs[2 * t..2 * t + 2], &zs[2 * t..2 * t + 2])
+                .unwrap();
+            f.predict_into(&xs[2 * t..2 * t + 2], PredictMode::Mmse, &mut y)
+                .unwrap();
+            f.predict_into(&xs[2 * t..2 * t + 2], PredictMode::Mixture, &mut y)
+                .unwrap();
+            f.jacobian_into(&xs[2 * t..2 * t + 2], &mut jac).unwrap();
+        };
+        for t in 0..10 {
+            run(&mut f, t);
+        }
+        ALLOCS.store(0, Ordering::SeqCst);
+        COUNTING.store(true, Ordering::SeqCst);
+        for t in 10..110 {
+            run(&mut f, t);
+        }
+        COUNTING.store(false, Ordering::SeqCst);
+        ALLOCS.load(Ordering::SeqCst)
+    })
+}
+
+#[test]
+fn no_allocation_in_steady_state() {
+    for threads in [1, 2] {
+        for spec in [MaskSpec::Last, MaskSpec::All] {
+            let n = count_allocations(threads, spec.clone());
+            assert_eq!(
+                n, 0,
+                "{threads} threads, {spec:?}: {n} allocations in 100 steps"
+            );
+        }
+    }
+}

@@ -53,7 +53,10 @@ fn bench_jacobian(c: &mut Criterion) {
             let mut ws = smcd_core::Workspace::default();
             let mut jac = [0.0f32; 4];
             group.bench_function(BenchmarkId::new(name, d), |b| {
-                b.iter(|| m.input_jacobian_into(&[0.3, -0.7], Mask::Shared(&mask), &mut jac, &mut ws).unwrap())
+                b.iter(|| {
+                    m.input_jacobian_into(&[0.3, -0.7], Mask::Shared(&mask), &mut jac, &mut ws)
+                        .unwrap()
+                })
             });
         }
     }

@@ -11,6 +11,10 @@
 //!   safetensors I/O ([`weights`]).
 //! - [`SmcdFilter`]: the filter, bit-packed masks, geometric-skip bit flips, log-space
 //!   weights, four resampling schemes ([`Resampling`]), deterministic for any thread count.
+//! - [`Adapter`]: one trait for online adaptation, implemented by the filter
+//!   ([`SmcdAdapter`]), the eval-mode network ([`EvalAdapter`]) and online gradient descent
+//!   ([`GdAdapter`]).
+//! - [`train`]: multi-task minibatch Adam and Reptile, deterministic under a seed.
 //!
 //! ```
 //! use smcd_core::{Activation, FilterConfig, Layer, Mask, MaskSpec, MaskedMlp, PredictMode, SmcdFilter};
@@ -59,17 +63,23 @@
 #[cfg(doctest)]
 pub struct ReadmeDoctests;
 
+pub mod adapt;
 pub mod error;
 pub mod filter;
 mod kernels;
 pub mod mlp;
+pub mod optim;
 pub mod resample;
 pub mod rng;
+pub mod train;
 pub mod weights;
 
+pub use adapt::{Adapter, EvalAdapter, GdAdapter, GdConfig, SmcdAdapter};
 pub use error::{Error, Result};
 pub use filter::{FilterConfig, MaskInit, PredictMode, SigmaObs, SmcdFilter, StepReport};
 pub use mlp::{
     Activation, Gradients, Layer, Mask, MaskEntry, MaskLayout, MaskSpec, MaskedMlp, Workspace,
 };
+pub use optim::{OptimizerKind, TrainableLayers};
 pub use resample::Resampling;
+pub use train::{Dataset, MultiTaskConfig, ReptileConfig, TrainProgress, TrainReport};

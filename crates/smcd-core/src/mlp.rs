@@ -694,6 +694,35 @@ impl Gradients {
         }
     }
 
+    /// Gradients for no layers (a placeholder that holds nothing).
+    pub fn empty() -> Self {
+        Gradients {
+            weights: Vec::new(),
+            biases: Vec::new(),
+        }
+    }
+
+    /// `self += scale · other` (shapes must match).
+    pub fn add_scaled(&mut self, other: &Gradients, scale: f32) {
+        for (a, b) in self
+            .weights
+            .iter_mut()
+            .zip(&other.weights)
+            .chain(self.biases.iter_mut().zip(&other.biases))
+        {
+            for (x, &y) in a.iter_mut().zip(b) {
+                *x += scale * y;
+            }
+        }
+    }
+
+    /// Set every entry to zero.
+    pub fn zero(&mut self) {
+        for g in self.weights.iter_mut().chain(self.biases.iter_mut()) {
+            g.fill(0.0);
+        }
+    }
+
     fn check(&self, model: &MaskedMlp) -> Result<()> {
         check_len(
             "gradient layer count",

@@ -1,0 +1,137 @@
+//! First-order optimisers over a [`MaskedMlp`]'s parameters.
+
+use serde::{Deserialize, Serialize};
+
+use crate::mlp::{Gradients, MaskedMlp};
+
+/// Which optimiser.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase", tag = "kind")]
+pub enum OptimizerKind {
+    /// Plain stochastic gradient descent.
+    Sgd,
+    /// Adam with the usual `β1 = 0.9`, `β2 = 0.999`, `ε = 1e-8`.
+    Adam,
+}
+
+/// Which layers an optimiser updates.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TrainableLayers {
+    /// Every layer (the default).
+    #[default]
+    All,
+    /// The output layer only.
+    Last,
+}
+
+impl TrainableLayers {
+    fn includes(self, layer: usize, n_layers: usize) -> bool {
+        match self {
+            TrainableLayers::All => true,
+            TrainableLayers::Last => layer + 1 == n_layers,
+        }
+    }
+}
+
+/// An optimiser with its state (Adam's moment estimates), shaped like one model.
+#[derive(Debug, Clone)]
+pub struct Optimizer {
+    kind: OptimizerKind,
+    layers: TrainableLayers,
+    m: Gradients,
+    v: Gradients,
+    t: u64,
+}
+
+const BETA1: f32 = 0.9;
+const BETA2: f32 = 0.999;
+const EPS: f32 = 1e-8;
+
+impl Optimizer {
+    /// A fresh optimiser for `model`'s shapes.
+    pub fn new(kind: OptimizerKind, layers: TrainableLayers, model: &MaskedMlp) -> Self {
+        let zeros = Gradients::zeros_like(model);
+        let (m, v) = match kind {
+            OptimizerKind::Adam => (zeros.clone(), zeros),
+            // SGD keeps no state; empty vectors cost nothing.
+            OptimizerKind::Sgd => (Gradients::empty(), Gradients::empty()),
+        };
+        Optimizer {
+            kind,
+            layers,
+            m,
+            v,
+            t: 0,
+        }
+    }
+
+    /// Forget the moment estimates.
+    pub fn reset(&mut self) {
+        self.t = 0;
+        for g in self.m.weights.iter_mut().chain(self.m.biases.iter_mut()) {
+            g.fill(0.0);
+        }
+        for g in self.v.weights.iter_mut().chain(self.v.biases.iter_mut()) {
+            g.fill(0.0);
+        }
+    }
+
+    /// One update `θ ← θ - lr · step(grads)`.
+    pub fn step(&mut self, model: &mut MaskedMlp, grads: &Gradients, lr: f32) {
+        self.t += 1;
+        let n_layers = model.layers().len();
+        let t = self.t as i32;
+        let bc1 = 1.0 - BETA1.powi(t);
+        let bc2 = 1.0 - BETA2.powi(t);
+        for (l, (w, b)) in model.params_mut().enumerate() {
+            if !self.layers.includes(l, n_layers) {
+                continue;
+            }
+            match self.kind {
+                OptimizerKind::Sgd => {
+                    for (p, g) in w.iter_mut().zip(&grads.weights[l]) {
+                        *p -= lr * g;
+                    }
+                    for (p, g) in b.iter_mut().zip(&grads.biases[l]) {
+                        *p -= lr * g;
+                    }
+                }
+                OptimizerKind::Adam => {
+                    let step_size = lr / bc1;
+                    let inv_bc2 = 1.0 / bc2;
+                    adam(
+                        w,
+                        &grads.weights[l],
+                        &mut self.m.weights[l],
+                        &mut self.v.weights[l],
+                        step_size,
+                        inv_bc2,
+                    );
+                    adam(
+                        b,
+                        &grads.biases[l],
+                        &mut self.m.biases[l],
+                        &mut self.v.biases[l],
+                        step_size,
+                        inv_bc2,
+                    );
+                }
+            }
+        }
+    }
+}
+
+#[inline]
+fn adam(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], step_size: f32, inv_bc2: f32) {
+    crate::kernels::with_simd(
+        #[inline(always)]
+        || {
+            for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+                *m = BETA1 * *m + (1.0 - BETA1) * g;
+                *v = BETA2 * *v + (1.0 - BETA2) * g * g;
+                *p -= step_size * *m / ((*v * inv_bc2).sqrt() + EPS);
+            }
+        },
+    )
+}

@@ -1,0 +1,513 @@
+//! Training a dropout MLP in Rust: multi-task (pooled) minibatch Adam and Reptile.
+//!
+//! Both are deterministic under a seed for any number of threads: minibatches are split
+//! into fixed sub-batches of [`SUB_BATCH`] samples whose gradients are computed in
+//! parallel and summed in a fixed order; dropout masks and shuffles come from streams
+//! keyed by `(seed, epoch, batch)`.
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result, check_finite_f32, check_len};
+use crate::mlp::{Activation, Gradients, Layer, Mask, MaskSpec, MaskedMlp, Workspace};
+use crate::optim::{Optimizer, OptimizerKind, TrainableLayers};
+use crate::rng::{Domain, Rng};
+
+/// Samples per gradient work unit.
+pub const SUB_BATCH: usize = 32;
+
+/// Training data: `x` is `len × n_in`, `y` is `len × n_out` (row-major), and samples
+/// `task_offsets[t] .. task_offsets[t + 1]` belong to task `t`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Dataset {
+    x: Vec<f32>,
+    y: Vec<f32>,
+    n_in: usize,
+    n_out: usize,
+    task_offsets: Vec<usize>,
+}
+
+impl Dataset {
+    /// A dataset from inputs, targets and task boundaries (`[0, …, len]`, increasing).
+    pub fn new(
+        x: Vec<f32>,
+        y: Vec<f32>,
+        n_in: usize,
+        n_out: usize,
+        task_offsets: Vec<usize>,
+    ) -> Result<Self> {
+        if n_in == 0 || n_out == 0 {
+            return Err(crate::error::shape(
+                "dataset widths",
+                "n_in > 0 and n_out > 0",
+                format!("[{n_in}, {n_out}]"),
+            ));
+        }
+        if x.len() % n_in != 0 {
+            return Err(crate::error::shape(
+                "dataset x length (multiple of n_in)",
+                n_in,
+                x.len(),
+            ));
+        }
+        let len = x.len() / n_in;
+        check_len("dataset y length (len * n_out)", len * n_out, y.len())?;
+        check_finite_f32("dataset x", &x)?;
+        check_finite_f32("dataset y", &y)?;
+        let ok = task_offsets.first() == Some(&0)
+            && task_offsets.last() == Some(&len)
+            && task_offsets.windows(2).all(|w| w[0] < w[1]);
+        if !ok {
+            return Err(Error::InvalidArgument {
+                name: "task_offsets",
+                reason: format!("must rise strictly from 0 to the sample count {len}"),
+            });
+        }
+        Ok(Dataset {
+            x,
+            y,
+            n_in,
+            n_out,
+            task_offsets,
+        })
+    }
+
+    /// One task holding every sample.
+    pub fn single_task(x: Vec<f32>, y: Vec<f32>, n_in: usize, n_out: usize) -> Result<Self> {
+        let len = x.len().checked_div(n_in).unwrap_or(0);
+        Self::new(x, y, n_in, n_out, vec![0, len])
+    }
+
+    /// Number of samples.
+    pub fn len(&self) -> usize {
+        self.x.len() / self.n_in
+    }
+    /// Whether there are no samples.
+    pub fn is_empty(&self) -> bool {
+        self.x.is_empty()
+    }
+    /// Number of tasks.
+    pub fn n_tasks(&self) -> usize {
+        self.task_offsets.len() - 1
+    }
+    /// Input width.
+    pub fn n_in(&self) -> usize {
+        self.n_in
+    }
+    /// Output width.
+    pub fn n_out(&self) -> usize {
+        self.n_out
+    }
+    /// All inputs.
+    pub fn x(&self) -> &[f32] {
+        &self.x
+    }
+    /// All targets.
+    pub fn y(&self) -> &[f32] {
+        &self.y
+    }
+    /// Sample range of task `t`.
+    pub fn task_range(&self, t: usize) -> std::ops::Range<usize> {
+        self.task_offsets[t]..self.task_offsets[t + 1]
+    }
+}
+
+/// A network initialised like PyTorch's `nn.Linear`: weights and biases uniform in
+/// `±1/√fan_in`.
+pub fn init_mlp(
+    widths: &[usize],
+    activation: Activation,
+    dropout: f32,
+    masks: MaskSpec,
+    seed: u64,
+) -> Result<MaskedMlp> {
+    if widths.len() < 2 {
+        return Err(Error::NoLayers);
+    }
+    let mut rng = Rng::stream(seed, Domain::User, 0, 0x1417);
+    let mut layers = Vec::with_capacity(widths.len() - 1);
+    for w in widths.windows(2) {
+        let (n_in, n_out) = (w[0], w[1]);
+        let bound = 1.0 / (n_in as f64).sqrt();
+        let mut u = || ((rng.uniform() * 2.0 - 1.0) * bound) as f32;
+        let weight = (0..n_in * n_out).map(|_| u()).collect();
+        let bias = (0..n_out).map(|_| u()).collect();
+        layers.push(Layer::new(weight, bias, n_out, n_in)?);
+    }
+    MaskedMlp::new(layers, activation, dropout, masks)
+}
+
+/// Progress of a training run, reported after every minibatch.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrainProgress {
+    /// Current epoch (0-based).
+    pub epoch: usize,
+    /// Total epochs.
+    pub epochs: usize,
+    /// Minibatches (multi-task) or tasks (Reptile) done in this epoch.
+    pub done: usize,
+    /// Minibatches or tasks per epoch.
+    pub per_epoch: usize,
+    /// Mean training loss so far in this epoch.
+    pub loss: f32,
+}
+
+/// What a training run did.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainReport {
+    /// Mean training loss (with dropout) of every epoch.
+    pub epoch_losses: Vec<f32>,
+    /// Samples processed per second of wall time.
+    pub samples_per_s: f64,
+}
+
+/// Multi-task training settings (DESIGN §5).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MultiTaskConfig {
+    /// Passes over the pooled data.
+    pub epochs: usize,
+    /// Minibatch size.
+    pub batch_size: usize,
+    /// Adam learning rate.
+    pub lr: f32,
+    /// Seed for shuffles and dropout masks.
+    pub seed: u64,
+}
+
+impl Default for MultiTaskConfig {
+    fn default() -> Self {
+        MultiTaskConfig {
+            epochs: 100,
+            batch_size: 64,
+            lr: 1e-4,
+            seed: 0,
+        }
+    }
+}
+
+/// Reptile settings (DESIGN §5).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ReptileConfig {
+    /// Outer epochs; each visits every task once, in a shuffled order.
+    pub epochs: usize,
+    /// Inner minibatch size.
+    pub batch_size: usize,
+    /// Inner SGD learning rate.
+    pub inner_lr: f32,
+    /// Inner epochs over the task's data.
+    pub inner_epochs: usize,
+    /// Outer step size at the start, annealed linearly to `outer_lr_end`.
+    pub outer_lr_start: f32,
+    /// Outer step size at the end.
+    pub outer_lr_end: f32,
+    /// Seed.
+    pub seed: u64,
+}
+
+impl Default for ReptileConfig {
+    fn default() -> Self {
+        ReptileConfig {
+            epochs: 100,
+            batch_size: 64,
+            inner_lr: 0.02,
+            inner_epochs: 1,
+            outer_lr_start: 0.1,
+            outer_lr_end: 0.0,
+            seed: 0,
+        }
+    }
+}
+
+/// Buffers for minibatch gradients with dropout.
+struct Trainer {
+    bx: Vec<f32>,
+    by: Vec<f32>,
+    masks: Vec<f32>,
+    subs: Vec<(Workspace, Gradients, f32)>,
+    grads: Gradients,
+}
+
+impl Trainer {
+    fn new(model: &MaskedMlp, batch: usize) -> Self {
+        let n_sub = batch.div_ceil(SUB_BATCH);
+        Trainer {
+            bx: vec![0.0; batch * model.n_in()],
+            by: vec![0.0; batch * model.n_out()],
+            masks: vec![0.0; batch * model.mask_dim()],
+            subs: (0..n_sub)
+                .map(|_| (Workspace::default(), Gradients::zeros_like(model), 0.0))
+                .collect(),
+            grads: Gradients::zeros_like(model),
+        }
+    }
+
+    /// Gather samples `idx` of `data`, draw dropout masks from `rng`, and compute the mean
+    /// loss and its gradient into `self.grads`.
+    fn batch_grad(
+        &mut self,
+        model: &MaskedMlp,
+        data: &Dataset,
+        idx: &[usize],
+        rng: &mut Rng,
+    ) -> Result<f32> {
+        let (n_in, n_out, d) = (data.n_in, data.n_out, model.mask_dim());
+        let b = idx.len();
+        for (k, &i) in idx.iter().enumerate() {
+            self.bx[k * n_in..(k + 1) * n_in].copy_from_slice(&data.x[i * n_in..(i + 1) * n_in]);
+            self.by[k * n_out..(k + 1) * n_out]
+                .copy_from_slice(&data.y[i * n_out..(i + 1) * n_out]);
+        }
+        fill_dropout(&mut self.masks[..b * d], model.dropout(), rng);
+        let (bx, by, masks) = (&self.bx, &self.by, &self.masks);
+        let work = |s: usize, sub: &mut (Workspace, Gradients, f32)| -> Result<()> {
+            let lo = s * SUB_BATCH;
+            let hi = (lo + SUB_BATCH).min(b);
+            if lo >= hi {
+                sub.2 = 0.0;
+                return Ok(());
+            }
+            let mask = if d == 0 {
+                Mask::Eval
+            } else {
+                Mask::PerSample(&masks[lo * d..hi * d])
+            };
+            let (ws, g, loss) = sub;
+            *loss = model.loss_and_grad(
+                &bx[lo * n_in..hi * n_in],
+                &by[lo * n_out..hi * n_out],
+                hi - lo,
+                mask,
+                g,
+                ws,
+            )?;
+            Ok(())
+        };
+        let n_sub = b.div_ceil(SUB_BATCH);
+        #[cfg(feature = "parallel")]
+        {
+            use rayon::prelude::*;
+            self.subs[..n_sub]
+                .par_iter_mut()
+                .enumerate()
+                .try_for_each(|(s, sub)| work(s, sub))?;
+        }
+        #[cfg(not(feature = "parallel"))]
+        for (s, sub) in self.subs[..n_sub].iter_mut().enumerate() {
+            work(s, sub)?;
+        }
+        self.grads.zero();
+        let mut loss = 0.0f32;
+        for (s, (_, g, l)) in self.subs[..n_sub].iter().enumerate() {
+            let size = (b - s * SUB_BATCH).min(SUB_BATCH) as f32 / b as f32;
+            self.grads.add_scaled(g, size);
+            loss += size * l;
+        }
+        Ok(loss)
+    }
+}
+
+/// Inverted-dropout training masks: each entry 1 with probability `1 - p`, else 0.
+fn fill_dropout(masks: &mut [f32], p: f32, rng: &mut Rng) {
+    if p == 0.5 {
+        for chunk in masks.chunks_mut(64) {
+            let bits = rng.next_u64();
+            for (j, m) in chunk.iter_mut().enumerate() {
+                *m = ((bits >> j) & 1) as f32;
+            }
+        }
+    } else {
+        let keep = 1.0 - f64::from(p);
+        for m in masks.iter_mut() {
+            *m = if rng.uniform() < keep { 1.0 } else { 0.0 };
+        }
+    }
+}
+
+fn shuffle(idx: &mut [usize], rng: &mut Rng) {
+    for i in (1..idx.len()).rev() {
+        let j = rng.below(i as u64 + 1) as usize;
+        idx.swap(i, j);
+    }
+}
+
+fn check_data(model: &MaskedMlp, data: &Dataset, batch_size: usize) -> Result<()> {
+    check_len("dataset input width (model n_in)", model.n_in(), data.n_in)?;
+    check_len(
+        "dataset output width (model n_out)",
+        model.n_out(),
+        data.n_out,
+    )?;
+    if batch_size == 0 {
+        return Err(Error::InvalidArgument {
+            name: "batch_size",
+            reason: "must be at least 1".into(),
+        });
+    }
+    if data.is_empty() {
+        return Err(Error::InvalidArgument {
+            name: "dataset",
+            reason: "has no samples".into(),
+        });
+    }
+    Ok(())
+}
+
+/// Multi-task training: pool every task, shuffle, minibatch Adam with dropout at the
+/// model's mask layout. `progress` is called after every minibatch.
+pub fn train_multitask(
+    model: &mut MaskedMlp,
+    data: &Dataset,
+    config: &MultiTaskConfig,
+    progress: &mut dyn FnMut(&TrainProgress),
+) -> Result<TrainReport> {
+    check_data(model, data, config.batch_size)?;
+    let start = std::time::Instant::now();
+    let mut trainer = Trainer::new(model, config.batch_size);
+    let mut opt = Optimizer::new(OptimizerKind::Adam, TrainableLayers::All, model);
+    let mut idx: Vec<usize> = (0..data.len()).collect();
+    let per_epoch = data.len().div_ceil(config.batch_size);
+    let mut epoch_losses = Vec::with_capacity(config.epochs);
+    for epoch in 0..config.epochs {
+        let mut rng = Rng::stream(config.seed, Domain::User, epoch as u64, u64::MAX);
+        shuffle(&mut idx, &mut rng);
+        let mut total = 0.0f64;
+        let mut seen = 0usize;
+        for (bi, batch) in idx.chunks(config.batch_size).enumerate() {
+            let mut mrng = Rng::stream(config.seed, Domain::User, epoch as u64, bi as u64);
+            let loss = trainer.batch_grad(model, data, batch, &mut mrng)?;
+            opt.step(model, &trainer.grads, config.lr);
+            total += f64::from(loss) * batch.len() as f64;
+            seen += batch.len();
+            progress(&TrainProgress {
+                epoch,
+                epochs: config.epochs,
+                done: bi + 1,
+                per_epoch,
+                loss: (total / seen as f64) as f32,
+            });
+        }
+        epoch_losses.push((total / seen as f64) as f32);
+    }
+    let secs = start.elapsed().as_secs_f64();
+    Ok(TrainReport {
+        epoch_losses,
+        samples_per_s: (config.epochs * data.len()) as f64 / secs.max(1e-9),
+    })
+}
+
+/// Reptile (first-order meta-learning): for each task in a shuffled order, run
+/// `inner_epochs` of SGD with dropout on a copy, then move the weights toward the copy by
+/// `ε`, annealed linearly from `outer_lr_start` to `outer_lr_end` over the run.
+pub fn train_reptile(
+    model: &mut MaskedMlp,
+    data: &Dataset,
+    config: &ReptileConfig,
+    progress: &mut dyn FnMut(&TrainProgress),
+) -> Result<TrainReport> {
+    check_data(model, data, config.batch_size)?;
+    let start = std::time::Instant::now();
+    let mut trainer = Trainer::new(model, config.batch_size);
+    let mut inner = model.clone();
+    let mut sgd = Optimizer::new(OptimizerKind::Sgd, TrainableLayers::All, model);
+    let n_tasks = data.n_tasks();
+    let total_outer = (config.epochs * n_tasks).max(1);
+    let mut order: Vec<usize> = (0..n_tasks).collect();
+    let mut idx: Vec<usize> = Vec::new();
+    let mut epoch_losses = Vec::with_capacity(config.epochs);
+    let mut samples = 0usize;
+    for epoch in 0..config.epochs {
+        let mut rng = Rng::stream(config.seed, Domain::User, epoch as u64, u64::MAX);
+        shuffle(&mut order, &mut rng);
+        let mut total = 0.0f64;
+        let mut seen = 0usize;
+        for (ti, &task) in order.iter().enumerate() {
+            let outer = epoch * n_tasks + ti;
+            let frac = outer as f32 / total_outer as f32;
+            let eps = config.outer_lr_start + (config.outer_lr_end - config.outer_lr_start) * frac;
+            inner.clone_from(model);
+            let range = data.task_range(task);
+            for ie in 0..config.inner_epochs {
+                idx.clear();
+                idx.extend(range.clone());
+                let mut trng = Rng::stream(
+                    config.seed,
+                    Domain::User,
+                    outer as u64,
+                    (ie as u64) << 32 | 0xFFFF_FFFF,
+                );
+                shuffle(&mut idx, &mut trng);
+                for (bi, batch) in idx.chunks(config.batch_size).enumerate() {
+                    let mut mrng = Rng::stream(
+                        config.seed,
+                        Domain::User,
+                        outer as u64,
+                        (ie as u64) << 32 | bi as u64,
+                    );
+                    let loss = trainer.batch_grad(&inner, data, batch, &mut mrng)?;
+                    sgd.step(&mut inner, &trainer.grads, config.inner_lr);
+                    total += f64::from(loss) * batch.len() as f64;
+                    seen += batch.len();
+                    samples += batch.len();
+                }
+            }
+            // θ ← θ + ε (φ − θ)
+            for ((w, b), l) in model.params_mut().zip(inner.layers()) {
+                for (p, &q) in w.iter_mut().zip(l.weight()) {
+                    *p += eps * (q - *p);
+                }
+                for (p, &q) in b.iter_mut().zip(l.bias()) {
+                    *p += eps * (q - *p);
+                }
+            }
+            progress(&TrainProgress {
+                epoch,
+                epochs: config.epochs,
+                done: ti + 1,
+                per_epoch: n_tasks,
+                loss: (total / seen.max(1) as f64) as f32,
+            });
+        }
+        epoch_losses.push((total / seen.max(1) as f64) as f32);
+    }
+    let secs = start.elapsed().as_secs_f64();
+    Ok(TrainReport {
+        epoch_losses,
+        samples_per_s: samples as f64 / secs.max(1e-9),
+    })
+}
+
+/// Mean squared error of the eval-mode network over a dataset (or a task's samples).
+pub fn evaluate_mse(
+    model: &MaskedMlp,
+    data: &Dataset,
+    range: std::ops::Range<usize>,
+) -> Result<f32> {
+    check_len("dataset input width (model n_in)", model.n_in(), data.n_in)?;
+    check_len(
+        "dataset output width (model n_out)",
+        model.n_out(),
+        data.n_out,
+    )?;
+    let (n_in, n_out) = (data.n_in, data.n_out);
+    let mut ws = Workspace::default();
+    let mut out = vec![0.0f32; 256 * n_out];
+    let mut total = 0.0f64;
+    let mut i = range.start;
+    while i < range.end {
+        let b = (range.end - i).min(256);
+        model.forward_into(
+            &data.x[i * n_in..(i + b) * n_in],
+            b,
+            Mask::Eval,
+            &mut out[..b * n_out],
+            &mut ws,
+        )?;
+        for (p, t) in out[..b * n_out]
+            .iter()
+            .zip(&data.y[i * n_out..(i + b) * n_out])
+        {
+            total += f64::from(p - t).powi(2);
+        }
+        i += b;
+    }
+    Ok((total / (range.len().max(1) * n_out) as f64) as f32)
+}

@@ -2,13 +2,12 @@
 
 use std::sync::{Arc, Mutex};
 
-use faer::linalg::matmul::matmul;
-use faer::{Accum, MatMut, MatRef, Par};
 use serde::{Deserialize, Serialize};
 
+use crate::engine::{ChunkScratch, Engine};
 use crate::error::{Error, Result, check_finite_f32, check_len};
-use crate::kernels::{accumulate_word, bias_relu_mask, dot, rows_dot, unpack_bits, with_simd};
-use crate::mlp::{Activation, Mask, MaskedMlp, Workspace, grow};
+use crate::kernels::{accumulate_word, with_simd};
+use crate::mlp::{Mask, MaskedMlp, Workspace};
 use crate::resample::{Resampling, resample};
 use crate::rng::{Domain, Rng};
 
@@ -150,33 +149,6 @@ pub struct StepReport {
     pub resampled: bool,
 }
 
-/// Per-thread scratch for forwarding a chunk of particles.
-#[derive(Debug, Default)]
-struct ChunkScratch {
-    gathered: Vec<f32>,
-    act_a: Vec<f32>,
-    act_b: Vec<f32>,
-    mbuf: Vec<f32>,
-}
-
-/// What every particle shares in one forward pass at input `x`.
-#[derive(Debug, Default)]
-struct Shared {
-    /// Values of the layers before the first masked activation.
-    prefix_buf: Vec<f32>,
-    /// Hidden activation `k0` (unmasked value), the input of the first masked layer.
-    h: Vec<f32>,
-    /// Active units of `h` (nonzero), positions within the activation.
-    active: Vec<u32>,
-    /// `W_{k0+1}[:, active] · diag(h[active] / (1 - p))`, row-major.
-    w_active: Vec<f32>,
-    /// `h[active] / (1 - p)`.
-    folded: Vec<f32>,
-    /// Lookup table `[group][pattern][out]` when the first masked layer feeds the output.
-    lut: Vec<f32>,
-    lut_bits: u32,
-}
-
 /// Bit-packed particle masks: particle `n` owns words `n·W .. (n+1)·W`.
 #[derive(Debug, Clone)]
 struct MaskSet {
@@ -195,6 +167,59 @@ fn bit(words: &[u64], i: usize) -> bool {
     (words[i >> 6] >> (i & 63)) & 1 == 1
 }
 
+/// Which particles share a mask: after resampling, the copies of one ancestor.
+#[derive(Debug, Clone)]
+struct Families {
+    /// For particle `n`, the slot (index into `reps`) of its family.
+    slot: Vec<u32>,
+    /// The first particle of each family, increasing.
+    reps: Vec<u32>,
+    /// Scratch: first new position of each ancestor.
+    first: Vec<u32>,
+    /// Scratch: summed weight of each family.
+    weight: Vec<f64>,
+}
+
+impl Families {
+    fn new(n: usize) -> Self {
+        let mut f = Families {
+            slot: vec![0; n],
+            reps: Vec::with_capacity(n),
+            first: vec![u32::MAX; n],
+            weight: vec![0.0; n],
+        };
+        f.identity();
+        f
+    }
+
+    fn identity(&mut self) {
+        self.reps.clear();
+        for (n, s) in self.slot.iter_mut().enumerate() {
+            *s = n as u32;
+            self.reps.push(n as u32);
+        }
+    }
+
+    fn set_from_ancestors(&mut self, ancestors: &[usize]) {
+        self.reps.clear();
+        for (n, &a) in ancestors.iter().enumerate() {
+            if self.first[a] == u32::MAX {
+                self.first[a] = self.reps.len() as u32;
+                self.reps.push(n as u32);
+            }
+            self.slot[n] = self.first[a];
+        }
+        for &a in ancestors {
+            self.first[a] = u32::MAX;
+        }
+    }
+
+    /// Whether sharing pays: clearly fewer families than particles.
+    fn shared(&self) -> bool {
+        self.reps.len() * 10 < self.slot.len() * 9
+    }
+}
+
 /// A bootstrap particle filter over the dropout masks of a [`MaskedMlp`].
 ///
 /// Each step flips every mask bit with probability `q`, weights each particle by the
@@ -210,19 +235,27 @@ pub struct SmcdFilter {
     words_per: usize,
     inv_var: Vec<f64>,
     log_norm: f64,
+    /// The current particles.
     front: MaskSet,
+    /// Scratch for the next step; after a resampling step, the weighted particles of
+    /// that step.
     back: MaskSet,
+    families: Families,
     log_w: Vec<f64>,
     new_log_w: Vec<f64>,
     weights: Vec<f64>,
+    step_weights: Vec<f64>,
     preds: Vec<f32>,
+    step_preds: Vec<f32>,
+    base: Vec<f32>,
     ancestors: Vec<usize>,
     mmse: Vec<f32>,
     mixture: Vec<f32>,
     ess: f64,
     log_evidence: f64,
     steps: u64,
-    shared: Shared,
+    last_resampled: bool,
+    engine: Engine,
     slots: Vec<Mutex<ChunkScratch>>,
     predict_ws: Workspace,
     binarized: Vec<f32>,
@@ -240,8 +273,8 @@ impl SmcdFilter {
         let n = config.n_particles;
         let words_per = d.div_ceil(64);
         let n_out = model.n_out();
+        let engine = Engine::new(&model);
         let mut f = SmcdFilter {
-            model,
             d,
             words_per,
             inv_var: vec![0.0; n_out],
@@ -254,20 +287,26 @@ impl SmcdFilter {
                 words: vec![0; n * words_per],
                 words_per,
             },
+            families: Families::new(n),
             log_w: vec![-(n as f64).ln(); n],
             new_log_w: vec![0.0; n],
             weights: vec![1.0 / n as f64; n],
+            step_weights: vec![1.0 / n as f64; n],
             preds: vec![0.0; n * n_out],
+            step_preds: vec![0.0; n * n_out],
+            base: vec![0.0; n * engine.base_rows],
             ancestors: vec![0; n],
             mmse: vec![0.0; d],
             mixture: vec![0.0; n_out],
             ess: n as f64,
             log_evidence: 0.0,
             steps: 0,
-            shared: Shared::default(),
+            last_resampled: false,
+            engine,
             slots: Vec::new(),
             predict_ws: Workspace::default(),
             binarized: vec![0.0; d],
+            model,
             config,
         };
         f.set_noise_constants();
@@ -315,9 +354,11 @@ impl SmcdFilter {
         let n = self.config.n_particles;
         self.log_w.fill(-(n as f64).ln());
         self.weights.fill(1.0 / n as f64);
+        self.step_weights.fill(1.0 / n as f64);
         self.ess = n as f64;
-        let (front, weights) = (&self.front, &self.weights);
-        weighted_mask_mean(front, weights, self.d, &mut self.mmse);
+        self.families.identity();
+        self.last_resampled = false;
+        weighted_mask_mean(&self.front, &self.weights, self.d, &mut self.mmse);
     }
 
     fn ensure_slots(&mut self) {
@@ -326,7 +367,9 @@ impl SmcdFilter {
         #[cfg(not(feature = "parallel"))]
         let want = 1;
         while self.slots.len() < want {
-            self.slots.push(Mutex::new(ChunkScratch::default()));
+            let mut s = ChunkScratch::default();
+            s.ensure(&self.model, CHUNK);
+            self.slots.push(Mutex::new(s));
         }
     }
 
@@ -350,11 +393,11 @@ impl SmcdFilter {
     pub fn steps(&self) -> u64 {
         self.steps
     }
-    /// Normalised particle weights.
+    /// Normalised weights of the current particles.
     pub fn weights(&self) -> &[f64] {
         &self.weights
     }
-    /// Normalised log-weights (`log Σ exp = 0`).
+    /// Normalised log-weights of the current particles (`log Σ exp = 0`).
     pub fn log_weights(&self) -> &[f64] {
         &self.log_w
     }
@@ -383,7 +426,8 @@ impl SmcdFilter {
         );
         bit(self.front.particle(n), i)
     }
-    /// Particle `n`'s packed mask words (bit `i` of the mask is bit `i % 64` of word `i / 64`).
+    /// Particle `n`'s packed mask words (bit `i` of the mask is bit `i % 64` of word
+    /// `i / 64`).
     pub fn mask_words(&self, n: usize) -> &[u64] {
         self.front.particle(n)
     }
@@ -401,6 +445,28 @@ impl SmcdFilter {
             }
         }
         Ok(())
+    }
+
+    /// The particles as the last step weighted them (after the transition, before
+    /// resampling): particle `n`'s packed mask words.
+    pub fn step_mask_words(&self, n: usize) -> &[u64] {
+        if self.last_resampled {
+            self.back.particle(n)
+        } else {
+            self.front.particle(n)
+        }
+    }
+    /// The last step's normalised weights (before resampling).
+    pub fn step_weights(&self) -> &[f64] {
+        &self.step_weights
+    }
+    /// The last step's per-particle predictions at its input, `N × n_out` row-major.
+    pub fn step_predictions(&self) -> &[f32] {
+        &self.step_preds
+    }
+    /// How many distinct ancestors the current particles have (`N` when none share one).
+    pub fn n_families(&self) -> usize {
+        self.families.reps.len()
     }
 
     /// Replace every particle's mask (warm start): `masks` is `N × D` row-major, nonzero
@@ -461,28 +527,60 @@ impl SmcdFilter {
         self.ensure_slots();
         let n = self.config.n_particles;
         let n_out = model.n_out();
+        let (q, seed, step, d, wp) = (
+            self.config.flip_prob,
+            self.config.seed,
+            self.steps,
+            self.d,
+            self.words_per,
+        );
 
-        // 1–2. Transition into the back buffer, then forward every particle at x.
-        self.shared.prepare(&model, x);
-        let step = self.steps;
-        let q = self.config.flip_prob;
-        let seed = self.config.seed;
-        let d = self.d;
+        // 1–2. Transition into the back buffer and forward every particle at x.
+        let shared = self.families.shared();
+        self.engine
+            .prepare(&model, x, if shared { self.families.reps.len() } else { n });
+        let use_families = shared && self.engine.corrections_pay(q);
+        if use_families {
+            self.eval_family_bases(&model);
+        }
         {
-            let shared = &self.shared;
+            let engine = &self.engine;
             let slots = &self.slots;
-            let front = &self.front.words;
-            let wp = self.words_per;
+            let front = &self.front;
+            let base = &self.base;
+            let slot_of = &self.families.slot;
+            let rows = engine.base_rows;
             let model = &*model;
             let work = |c: usize, back: &mut [u64], preds: &mut [f32]| {
                 let first = c * CHUNK;
                 let count = back.len() / wp;
-                back.copy_from_slice(&front[first * wp..(first + count) * wp]);
+                back.copy_from_slice(&front.words[first * wp..(first + count) * wp]);
                 for (k, words) in back.chunks_exact_mut(wp).enumerate() {
                     flip_bits(words, d, q, seed, step, (first + k) as u64);
                 }
-                let mut scratch = lock_slot(slots);
-                forward_chunk(model, shared, back, wp, count, preds, &mut scratch);
+                let back: &[u64] = back;
+                let masks = |k: usize| &back[k * wp..(k + 1) * wp];
+                let mut s = lock_slot(slots);
+                s.ensure(model, count);
+                if use_families {
+                    let s = &mut *s;
+                    let dst: &mut [f32] = if engine.lut_case { preds } else { &mut s.act_a };
+                    for k in 0..count {
+                        let p = first + k;
+                        let slot = slot_of[p] as usize;
+                        let col = &mut dst[k * rows..(k + 1) * rows];
+                        col.copy_from_slice(&base[slot * rows..(slot + 1) * rows]);
+                        engine.correct(col, masks(k), front.particle(p));
+                    }
+                    if !engine.lut_case {
+                        engine.finish(model, masks, count, preds, s);
+                    }
+                } else if engine.lut_case {
+                    engine.eval_base(model, masks, count, preds, &mut s);
+                } else {
+                    engine.eval_base_into_act(model, masks, count, &mut s);
+                    engine.finish(model, masks, count, preds, &mut s);
+                }
             };
             for_each_chunk(&mut self.back.words, wp, &mut self.preds, n_out, work);
         }
@@ -518,8 +616,26 @@ impl SmcdFilter {
         self.steps += 1;
 
         // 4. Estimates at this weighting.
-        weighted_mask_mean(&self.back, &self.weights, d, &mut self.mmse);
+        if use_families {
+            let fw = &mut self.families.weight[..self.families.reps.len()];
+            fw.fill(0.0);
+            for (p, &w) in self.weights.iter().enumerate() {
+                fw[self.families.slot[p] as usize] += w;
+            }
+            family_mask_mean(
+                &self.front,
+                &self.back,
+                &self.families,
+                &self.weights,
+                d,
+                &mut self.mmse,
+            );
+        } else {
+            weighted_mask_mean(&self.back, &self.weights, d, &mut self.mmse);
+        }
         weighted_prediction(&self.preds, &self.weights, n_out, &mut self.mixture);
+        self.step_weights.copy_from_slice(&self.weights);
+        self.step_preds.copy_from_slice(&self.preds);
 
         // 5. Resample (back → front through the ancestors) or keep (swap buffers).
         let resampled = self.ess < self.config.ess_threshold * n as f64;
@@ -531,23 +647,40 @@ impl SmcdFilter {
                 &mut rng,
                 &mut self.ancestors,
             );
-            copy_ancestors(
-                &self.back.words,
-                &mut self.front.words,
-                &self.ancestors,
-                self.words_per,
-            );
+            copy_ancestors(&self.back.words, &mut self.front.words, &self.ancestors, wp);
+            self.families.set_from_ancestors(&self.ancestors);
             self.log_w.fill(-(n as f64).ln());
             self.weights.fill(1.0 / n as f64);
         } else {
             std::mem::swap(&mut self.front, &mut self.back);
+            self.families.identity();
         }
+        self.last_resampled = resampled;
         Ok(StepReport {
             ess: self.ess,
             log_evidence_increment: lse,
             max_log_likelihood: max,
             resampled,
         })
+    }
+
+    /// The base of every family's representative (current masks) into `self.base`.
+    fn eval_family_bases(&mut self, model: &MaskedMlp) {
+        let rows = self.engine.base_rows;
+        let k = self.families.reps.len();
+        let engine = &self.engine;
+        let slots = &self.slots;
+        let front = &self.front;
+        let reps = &self.families.reps;
+        let work = |c: usize, dst: &mut [f32]| {
+            let first = c * CHUNK;
+            let count = dst.len() / rows;
+            let mut s = lock_slot(slots);
+            s.ensure(model, count);
+            let masks = |i: usize| front.particle(reps[first + i] as usize);
+            engine.eval_base(model, masks, count, dst, &mut s);
+        };
+        for_each_chunk1(&mut self.base[..k * rows], rows, work);
     }
 
     /// Predict at `x` (length `n_in`) into `out` (length `n_out`).
@@ -595,25 +728,57 @@ impl SmcdFilter {
         Ok(())
     }
 
-    /// Forward the current particles (front buffer) at `x` into `self.preds`.
+    /// Forward the current particles at `x` into `self.preds`, once per family.
     fn forward_particles(&mut self, x: &[f32]) {
         let model = Arc::clone(&self.model);
         self.ensure_slots();
-        self.shared.prepare(&model, x);
+        let n = self.config.n_particles;
         let n_out = model.n_out();
-        let shared = &self.shared;
+        let use_families = self.families.shared();
+        self.engine.prepare(
+            &model,
+            x,
+            if use_families {
+                self.families.reps.len()
+            } else {
+                n
+            },
+        );
+        if use_families {
+            self.eval_family_bases(&model);
+        }
+        let engine = &self.engine;
         let slots = &self.slots;
-        let wp = self.words_per;
-        let front = &self.front.words;
+        let front = &self.front;
+        let base = &self.base;
+        let slot_of = &self.families.slot;
+        let rows = engine.base_rows;
         let model = &*model;
-        let work = |c: usize, _back: &mut [u64], preds: &mut [f32]| {
+        let work = |c: usize, preds: &mut [f32]| {
             let first = c * CHUNK;
             let count = preds.len() / n_out;
-            let masks = &front[first * wp..(first + count) * wp];
-            let mut scratch = lock_slot(slots);
-            forward_chunk(model, shared, masks, wp, count, preds, &mut scratch);
+            let masks = |k: usize| front.particle(first + k);
+            let mut s = lock_slot(slots);
+            s.ensure(model, count);
+            if use_families {
+                let s = &mut *s;
+                let dst: &mut [f32] = if engine.lut_case { preds } else { &mut s.act_a };
+                for k in 0..count {
+                    let slot = slot_of[first + k] as usize;
+                    dst[k * rows..(k + 1) * rows]
+                        .copy_from_slice(&base[slot * rows..(slot + 1) * rows]);
+                }
+                if !engine.lut_case {
+                    engine.finish(model, masks, count, preds, s);
+                }
+            } else if engine.lut_case {
+                engine.eval_base(model, masks, count, preds, &mut s);
+            } else {
+                engine.eval_base_into_act(model, masks, count, &mut s);
+                engine.finish(model, masks, count, preds, &mut s);
+            }
         };
-        for_each_chunk(&mut self.back.words, wp, &mut self.preds, n_out, work);
+        for_each_chunk1(&mut self.preds, n_out, work);
     }
 
     /// Predict at `x`, allocating the output.
@@ -624,9 +789,31 @@ impl SmcdFilter {
     }
 
     /// The input Jacobian at `x` under the MMSE mask, row-major `n_out × n_in`.
+    ///
+    /// At the input of the last step (the usual control loop: observe, then linearise at
+    /// the same state) the layers before the first mask are not recomputed: the step
+    /// carried their tangents along.
     pub fn jacobian_into(&mut self, x: &[f32], jac: &mut [f32]) -> Result<()> {
         let model = Arc::clone(&self.model);
-        model.input_jacobian_into(x, Mask::Shared(&self.mmse), jac, &mut self.predict_ws)
+        check_len("input length (n_in)", model.n_in(), x.len())?;
+        check_finite_f32("input", x)?;
+        check_len(
+            "jacobian length (n_out * n_in)",
+            model.n_out() * model.n_in(),
+            jac.len(),
+        )?;
+        match self
+            .engine
+            .cached_jacobian_start(&model, x, &self.mmse, &mut self.predict_ws)
+        {
+            Some(from) => {
+                model.jacobian_from(from, Mask::Shared(&self.mmse), jac, &mut self.predict_ws);
+                Ok(())
+            }
+            None => {
+                model.input_jacobian_into(x, Mask::Shared(&self.mmse), jac, &mut self.predict_ws)
+            }
+        }
     }
 }
 
@@ -663,6 +850,27 @@ where
         .enumerate()
     {
         work(c, b, p);
+    }
+}
+
+/// Run `work(chunk index, rows of the chunk)` over chunks of `CHUNK` items of `stride`
+/// values each.
+fn for_each_chunk1<F>(out: &mut [f32], stride: usize, work: F)
+where
+    F: Fn(usize, &mut [f32]) + Sync,
+{
+    #[cfg(feature = "parallel")]
+    {
+        use rayon::prelude::*;
+        if out.len() > CHUNK * stride {
+            out.par_chunks_mut(CHUNK * stride)
+                .enumerate()
+                .for_each(|(c, o)| work(c, o));
+            return;
+        }
+    }
+    for (c, o) in out.chunks_mut(CHUNK * stride).enumerate() {
+        work(c, o);
     }
 }
 
@@ -705,11 +913,12 @@ pub(crate) fn flip_bits(words: &mut [u64], d: usize, q: f64, seed: u64, step: u6
     let inv_log = 1.0 / (-q).ln_1p();
     let mut pos = 0usize;
     loop {
-        let skip = (rng.uniform_open0().ln() * inv_log).floor();
-        if skip >= (d - pos) as f64 {
+        // ln U / ln(1 - q) ≥ 0; truncation is the floor (and saturates for huge gaps).
+        let skip = (rng.uniform_open0().ln() * inv_log) as usize;
+        if skip >= d - pos {
             return;
         }
-        pos += skip as usize;
+        pos += skip;
         words[pos >> 6] ^= 1 << (pos & 63);
         pos += 1;
         if pos >= d {
@@ -734,8 +943,32 @@ fn weighted_prediction(preds: &[f32], weights: &[f64], n_out: usize, out: &mut [
     }
 }
 
-/// `out[j] = Σ_n w_n m_n[j]`, parallel over 64-bit word columns, each summed over the
-/// particles in order (so the result does not depend on the thread count).
+/// Run `column(word index, 64 outputs)` over the word columns of the mask, in parallel
+/// when the work is large enough. Each column is summed over particles in order.
+fn for_each_word_column(
+    out: &mut [f32],
+    d: usize,
+    work_items: usize,
+    column: impl Fn(usize, &mut [f32]) + Sync,
+) {
+    #[cfg(feature = "parallel")]
+    {
+        use rayon::prelude::*;
+        if work_items >= 8192 {
+            out[..d]
+                .par_chunks_mut(64)
+                .enumerate()
+                .for_each(|(w, o)| column(w, o));
+            return;
+        }
+    }
+    let _ = work_items;
+    for (w, o) in out[..d].chunks_mut(64).enumerate() {
+        column(w, o);
+    }
+}
+
+/// `out[j] = Σ_n w_n m_n[j]`.
 fn weighted_mask_mean(masks: &MaskSet, weights: &[f64], d: usize, out: &mut [f32]) {
     let wp = masks.words_per;
     let column = |w: usize, out: &mut [f32]| {
@@ -755,240 +988,46 @@ fn weighted_mask_mean(masks: &MaskSet, weights: &[f64], d: usize, out: &mut [f32
             *o = a as f32;
         }
     };
-    #[cfg(feature = "parallel")]
-    {
-        use rayon::prelude::*;
-        if weights.len() * wp >= 8192 {
-            out[..d]
-                .par_chunks_mut(64)
-                .enumerate()
-                .for_each(|(w, o)| column(w, o));
-            return;
-        }
-    }
-    for (w, o) in out[..d].chunks_mut(64).enumerate() {
-        column(w, o);
-    }
+    for_each_word_column(out, d, weights.len() * wp, column);
 }
 
-impl Shared {
-    /// Compute what all particles share at `x`: the unmasked prefix, the active units of
-    /// the first masked activation and either the folded weights or the lookup table.
-    fn prepare(&mut self, model: &MaskedMlp, x: &[f32]) {
-        let first = model.layout.entries()[0];
-        let k0 = first.layer;
-        // Layers 0..=k0 are unmasked up to activation k0.
-        grow(&mut self.prefix_buf, model.max_width());
-        grow(&mut self.h, model.max_width());
-        {
-            let mut cur_len = model.n_in();
-            self.prefix_buf[..cur_len].copy_from_slice(x);
-            for l in 0..=k0 {
-                let layer = &model.layers[l];
-                let h = &mut self.h[..layer.n_out];
-                rows_dot(
-                    &layer.weight,
-                    layer.n_out,
-                    layer.n_in,
-                    &self.prefix_buf[..cur_len],
-                    1,
-                    h,
-                );
-                for (v, &b) in h.iter_mut().zip(&layer.bias) {
-                    *v = model.activation.apply(*v + b);
-                }
-                cur_len = layer.n_out;
-                self.prefix_buf[..cur_len].copy_from_slice(h);
-            }
-        }
-        let width = first.width;
-        let scale = model.mask_scale();
-        let next = &model.layers[k0 + 1];
-        let only_output = k0 + 1 == model.layers.len() - 1;
-        if only_output {
-            // y = b + Σ_j W[:, j] h_j s m_j: tabulate partial sums over groups of bits.
-            let n_out = next.n_out;
-            let bits: u32 = 8;
-            let patterns = 1usize << bits;
-            let groups = width.div_ceil(bits as usize);
-            self.lut_bits = bits;
-            grow(&mut self.lut, groups * patterns * n_out);
-            let w = &next.weight;
-            let h = &self.h;
-            for g in 0..groups {
-                let table = &mut self.lut[g * patterns * n_out..(g + 1) * patterns * n_out];
-                table[..n_out].fill(0.0);
-                for p in 1..patterns {
-                    let low = p.trailing_zeros() as usize;
-                    let j = g * bits as usize + low;
-                    let prev = p & (p - 1);
-                    for o in 0..n_out {
-                        let v = if j < width {
-                            w[o * width + j] * h[j] * scale
-                        } else {
-                            0.0
-                        };
-                        table[p * n_out + o] = table[prev * n_out + o] + v;
-                    }
-                }
-            }
-        } else {
-            self.active.clear();
-            for (j, &v) in self.h[..width].iter().enumerate() {
-                if v != 0.0 {
-                    self.active.push(j as u32);
-                }
-            }
-            let na = self.active.len();
-            grow(&mut self.w_active, next.n_out * na);
-            grow(&mut self.folded, na);
-            for (f, &j) in self.folded.iter_mut().zip(&self.active) {
-                *f = self.h[j as usize] * scale;
-            }
-            // Row-major n_next × na: row o holds W[o, active] scaled.
-            for o in 0..next.n_out {
-                let src = &next.weight[o * width..(o + 1) * width];
-                let dst = &mut self.w_active[o * na..(o + 1) * na];
-                for ((d, &j), &f) in dst.iter_mut().zip(&self.active).zip(&self.folded[..na]) {
-                    *d = src[j as usize] * f;
-                }
-            }
-        }
-    }
-}
-
-/// Forward `count` particles whose packed masks are `masks` (`count × wp` words) at the
-/// input prepared in `shared`, writing `count × n_out` predictions.
-fn forward_chunk(
-    model: &MaskedMlp,
-    shared: &Shared,
-    masks: &[u64],
-    wp: usize,
-    count: usize,
-    preds: &mut [f32],
-    s: &mut ChunkScratch,
+/// The same mean when particles share ancestors: each family's summed weight times the
+/// family's mask, then each particle's flipped bits corrected by ± its weight.
+fn family_mask_mean(
+    before: &MaskSet,
+    after: &MaskSet,
+    fam: &Families,
+    weights: &[f64],
+    d: usize,
+    out: &mut [f32],
 ) {
-    let layout = model.layout.entries();
-    let first = layout[0];
-    let k0 = first.layer;
-    let n_layers = model.layers.len();
-    let next = &model.layers[k0 + 1];
-    let n_out = model.n_out();
-    if k0 + 1 == n_layers - 1 {
-        let bits = shared.lut_bits as usize;
-        let patterns = 1usize << bits;
-        let groups = first.width.div_ceil(bits);
-        let lut = &shared.lut;
-        let per_word = 64 / bits;
-        let mask_bits = (1u64 << bits) - 1;
-        for (k, y) in preds.chunks_exact_mut(n_out).enumerate().take(count) {
-            y.copy_from_slice(&next.bias);
-            let words = &masks[k * wp..(k + 1) * wp];
-            for g in 0..groups {
-                let word = words[g / per_word];
-                let p = ((word >> ((g % per_word) * bits)) & mask_bits) as usize;
-                let row = &lut[(g * patterns + p) * n_out..(g * patterns + p + 1) * n_out];
-                for (a, &v) in y.iter_mut().zip(row) {
-                    *a += v;
-                }
-            }
-        }
-        return;
-    }
-    // Gather the active bits of the first masked activation as 0/1 columns.
-    let active = &shared.active;
-    let na = active.len();
-    let mw = model.max_width();
-    grow(&mut s.gathered, na * CHUNK);
-    grow(&mut s.act_a, mw * CHUNK);
-    grow(&mut s.act_b, mw * CHUNK);
-    grow(&mut s.mbuf, mw);
-    let off = first.offset;
-    for k in 0..count {
-        let words = &masks[k * wp..(k + 1) * wp];
-        let col = &mut s.gathered[k * na..(k + 1) * na];
-        for (v, &j) in col.iter_mut().zip(active) {
-            *v = if bit(words, off + j as usize) {
-                1.0
-            } else {
-                0.0
-            };
-        }
-    }
-    // Layer k0+1 from the folded weights.
-    matmul(
-        MatMut::from_column_major_slice_mut(&mut s.act_a[..next.n_out * count], next.n_out, count),
-        Accum::Replace,
-        MatRef::from_row_major_slice(&shared.w_active[..next.n_out * na], next.n_out, na),
-        MatRef::from_column_major_slice(&s.gathered[..na * count], na, count),
-        1.0f32,
-        Par::Seq,
-    );
-    let scale = model.mask_scale();
-    let act = model.activation;
-    let mut l = k0 + 1;
-    loop {
-        let layer = &model.layers[l];
-        let width = layer.n_out;
-        let z = &mut s.act_a[..width * count];
-        if l == n_layers - 1 {
-            for (y, col) in preds
-                .chunks_exact_mut(width)
-                .zip(z.chunks_exact(width))
-                .take(count)
-            {
-                for ((v, &zv), &b) in y.iter_mut().zip(col).zip(&layer.bias) {
-                    *v = zv + b;
-                }
-            }
-            return;
-        }
-        // Activation and mask of hidden activation l, per particle column.
-        let entry = model.layout.entry_for(l);
-        for (k, col) in z.chunks_exact_mut(width).enumerate().take(count) {
-            match (entry, act) {
-                (Some(e), Activation::Relu) => {
-                    let m = &mut s.mbuf[..width];
-                    unpack_bits(&masks[k * wp..(k + 1) * wp], e.offset, m);
-                    bias_relu_mask(col, &layer.bias, m, scale);
-                }
-                (Some(e), _) => {
-                    let m = &mut s.mbuf[..width];
-                    unpack_bits(&masks[k * wp..(k + 1) * wp], e.offset, m);
-                    for ((v, &b), &mj) in col.iter_mut().zip(&layer.bias).zip(m.iter()) {
-                        *v = act.apply(*v + b) * (mj * scale);
+    let wp = before.words_per;
+    let column = |w: usize, out: &mut [f32]| {
+        let mut acc = [0.0f64; 64];
+        with_simd(
+            #[inline(always)]
+            || {
+                for (s, &r) in fam.reps.iter().enumerate() {
+                    let word = before.words[r as usize * wp + w];
+                    let wn = fam.weight[s];
+                    if word != 0 && wn != 0.0 {
+                        accumulate_word(&mut acc, word, wn);
                     }
                 }
-                (None, _) => {
-                    for (v, &b) in col.iter_mut().zip(&layer.bias) {
-                        *v = act.apply(*v + b);
-                    }
-                }
-            }
-        }
-        let nl = &model.layers[l + 1];
-        if l + 1 == n_layers - 1 && nl.n_out <= 8 {
-            // A narrow output layer: dot products beat a matrix product with 2 rows.
-            for (y, col) in preds
-                .chunks_exact_mut(nl.n_out)
-                .zip(z.chunks_exact(width))
-                .take(count)
-            {
-                for (o, v) in y.iter_mut().enumerate() {
-                    *v = dot(&nl.weight[o * width..(o + 1) * width], col) + nl.bias[o];
-                }
-            }
-            return;
-        }
-        matmul(
-            MatMut::from_column_major_slice_mut(&mut s.act_b[..nl.n_out * count], nl.n_out, count),
-            Accum::Replace,
-            nl.w(),
-            MatRef::from_column_major_slice(&s.act_a[..width * count], width, count),
-            1.0f32,
-            Par::Seq,
+            },
         );
-        std::mem::swap(&mut s.act_a, &mut s.act_b);
-        l += 1;
-    }
+        for (n, &wn) in weights.iter().enumerate() {
+            let new = after.words[n * wp + w];
+            let mut diff = new ^ before.words[n * wp + w];
+            while diff != 0 {
+                let b = diff.trailing_zeros() as usize;
+                diff &= diff - 1;
+                acc[b] += if (new >> b) & 1 == 1 { wn } else { -wn };
+            }
+        }
+        for (o, a) in out.iter_mut().zip(acc) {
+            *o = (a as f32).clamp(0.0, 1.0);
+        }
+    };
+    for_each_word_column(out, d, fam.reps.len() * wp, column);
 }

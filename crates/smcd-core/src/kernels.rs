@@ -5,8 +5,6 @@
 //! and runs under `pulp`'s runtime dispatch, which compiles the body for AVX2+FMA where
 //! the CPU has it and falls back to baseline x86-64 otherwise.
 
-const LANES: usize = 16;
-
 /// `0/1` as f32 for every bit of a byte, least significant bit first.
 static BYTE_BITS: [[f32; 8]; 256] = {
     let mut t = [[0.0f32; 8]; 256];
@@ -51,42 +49,19 @@ pub(crate) fn unpack_bits(words: &[u64], offset: usize, out: &mut [f32]) {
     }
 }
 
-/// `Σ a_i b_i` with `LANES` partial sums combined in a fixed order.
+/// `Σ a_i b_i`, vectorised with two independent accumulators.
 #[inline]
 pub(crate) fn dot(a: &[f32], b: &[f32]) -> f32 {
-    dispatch(
-        #[inline(always)]
-        || dot_body(a, b),
-    )
-}
-
-#[inline(always)]
-fn dot_body(a: &[f32], b: &[f32]) -> f32 {
     let n = a.len().min(b.len());
-    let (a, b) = (&a[..n], &b[..n]);
-    let mut acc = [0.0f32; LANES];
-    let mut ca = a.chunks_exact(LANES);
-    let mut cb = b.chunks_exact(LANES);
-    for (x, y) in (&mut ca).zip(&mut cb) {
-        for l in 0..LANES {
-            acc[l] = x[l].mul_add(y[l], acc[l]);
-        }
-    }
-    let mut tail = 0.0f32;
-    for (x, y) in ca.remainder().iter().zip(cb.remainder()) {
-        tail = x.mul_add(*y, tail);
-    }
-    reduce(&acc) + tail
-}
-
-#[inline(always)]
-fn reduce(acc: &[f32; LANES]) -> f32 {
-    let mut s = [0.0f32; 8];
-    for l in 0..8 {
-        s[l] = acc[l] + acc[l + 8];
-    }
-    let s4 = [s[0] + s[4], s[1] + s[5], s[2] + s[6], s[3] + s[7]];
-    (s4[0] + s4[2]) + (s4[1] + s4[3])
+    let mut out = [0.0f32];
+    pulp::Arch::new().dispatch(RowsDot::<1> {
+        w: &a[..n],
+        rows: 1,
+        cols: n,
+        x: &b[..n],
+        out: &mut out,
+    });
+    out[0]
 }
 
 /// `out[c][o] = Σ_j w[o][j] · x[c][j]` for a row-major `rows × cols` matrix `w` and
@@ -94,43 +69,137 @@ fn reduce(acc: &[f32; LANES]) -> f32 {
 /// Reads each row of `w` once for all `k` vectors.
 pub(crate) fn rows_dot(w: &[f32], rows: usize, cols: usize, x: &[f32], k: usize, out: &mut [f32]) {
     debug_assert!(k <= 4 && w.len() >= rows * cols && x.len() >= k * cols && out.len() >= k * rows);
-    dispatch(
-        #[inline(always)]
-        || match k {
-            1 => rows_dot_k::<1>(w, rows, cols, x, out),
-            2 => rows_dot_k::<2>(w, rows, cols, x, out),
-            3 => rows_dot_k::<3>(w, rows, cols, x, out),
-            4 => rows_dot_k::<4>(w, rows, cols, x, out),
-            _ => {}
-        },
-    )
+    let arch = pulp::Arch::new();
+    match k {
+        1 => arch.dispatch(RowsDot::<1> {
+            w,
+            rows,
+            cols,
+            x,
+            out,
+        }),
+        2 => arch.dispatch(RowsDot::<2> {
+            w,
+            rows,
+            cols,
+            x,
+            out,
+        }),
+        3 => arch.dispatch(RowsDot::<3> {
+            w,
+            rows,
+            cols,
+            x,
+            out,
+        }),
+        4 => arch.dispatch(RowsDot::<4> {
+            w,
+            rows,
+            cols,
+            x,
+            out,
+        }),
+        _ => unreachable!("rows_dot takes at most 4 vectors"),
+    }
 }
 
-#[inline(always)]
-fn rows_dot_k<const K: usize>(w: &[f32], rows: usize, cols: usize, x: &[f32], out: &mut [f32]) {
-    let full = cols / LANES * LANES;
-    for o in 0..rows {
-        let row = &w[o * cols..(o + 1) * cols];
-        let mut acc = [[0.0f32; LANES]; K];
-        let mut j = 0;
-        while j < full {
-            let r = &row[j..j + LANES];
-            for (c, a) in acc.iter_mut().enumerate() {
-                let xs = &x[c * cols + j..c * cols + j + LANES];
-                for l in 0..LANES {
-                    a[l] = r[l].mul_add(xs[l], a[l]);
+struct RowsDot<'a, const K: usize> {
+    w: &'a [f32],
+    rows: usize,
+    cols: usize,
+    x: &'a [f32],
+    out: &'a mut [f32],
+}
+
+impl<const K: usize> pulp::WithSimd for RowsDot<'_, K> {
+    type Output = ();
+
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, simd: S) -> Self::Output {
+        let RowsDot {
+            w,
+            rows,
+            cols,
+            x,
+            out,
+        } = self;
+        let xs: [(&[S::f32s], &[f32]); K] =
+            std::array::from_fn(|c| S::as_simd_f32s(&x[c * cols..(c + 1) * cols]));
+        let zero = simd.splat_f32s(0.0);
+        for o in 0..rows {
+            let (wh, wt) = S::as_simd_f32s(&w[o * cols..(o + 1) * cols]);
+            let mut acc0 = [zero; K];
+            let mut acc1 = [zero; K];
+            let pairs = wh.len() / 2;
+            for i in 0..pairs {
+                let (w0, w1) = (wh[2 * i], wh[2 * i + 1]);
+                for c in 0..K {
+                    acc0[c] = simd.mul_add_f32s(w0, xs[c].0[2 * i], acc0[c]);
+                    acc1[c] = simd.mul_add_f32s(w1, xs[c].0[2 * i + 1], acc1[c]);
                 }
             }
-            j += LANES;
-        }
-        for (c, a) in acc.iter().enumerate() {
-            let mut tail = 0.0f32;
-            for jj in full..cols {
-                tail = row[jj].mul_add(x[c * cols + jj], tail);
+            if wh.len() % 2 == 1 {
+                let i = wh.len() - 1;
+                for c in 0..K {
+                    acc0[c] = simd.mul_add_f32s(wh[i], xs[c].0[i], acc0[c]);
+                }
             }
-            out[c * rows + o] = reduce(a) + tail;
+            for c in 0..K {
+                let mut tail = 0.0f32;
+                for (a, b) in wt.iter().zip(xs[c].1) {
+                    tail = a.mul_add(*b, tail);
+                }
+                out[c * rows + o] = simd.reduce_sum_f32s(simd.add_f32s(acc0[c], acc1[c])) + tail;
+            }
         }
     }
+}
+
+/// [`rows_dot`] split over rayon's threads by blocks of rows when the matrix is large
+/// (each row's sums are the same whatever the split). `scratch` is reused.
+pub(crate) fn rows_dot_par(
+    w: &[f32],
+    rows: usize,
+    cols: usize,
+    x: &[f32],
+    k: usize,
+    out: &mut [f32],
+    scratch: &mut Vec<f32>,
+) {
+    #[cfg(feature = "parallel")]
+    if rows * cols >= 1 << 18 && rows >= 128 && rayon::current_num_threads() > 1 {
+        use rayon::prelude::*;
+        const BLOCK: usize = 64;
+        crate::mlp::grow(scratch, rows.div_ceil(BLOCK) * BLOCK * k);
+        scratch[..rows.div_ceil(BLOCK) * BLOCK * k]
+            .par_chunks_mut(BLOCK * k)
+            .enumerate()
+            .for_each(|(b, blk)| {
+                let r0 = b * BLOCK;
+                let n = (rows - r0).min(BLOCK);
+                rows_dot(
+                    &w[r0 * cols..(r0 + n) * cols],
+                    n,
+                    cols,
+                    x,
+                    k,
+                    &mut blk[..n * k],
+                );
+            });
+        for (b, blk) in scratch[..rows.div_ceil(BLOCK) * BLOCK * k]
+            .chunks(BLOCK * k)
+            .enumerate()
+        {
+            let r0 = b * BLOCK;
+            let n = (rows - r0).min(BLOCK);
+            for c in 0..k {
+                out[c * rows + r0..c * rows + r0 + n].copy_from_slice(&blk[c * n..(c + 1) * n]);
+            }
+        }
+        return;
+    }
+    let _ = scratch;
+    rows_dot(w, rows, cols, x, k, out);
 }
 
 /// `col[j] = act(col[j] + bias[j]) · m[j] · scale` for ReLU, vectorised.
@@ -146,11 +215,15 @@ pub(crate) fn bias_relu_mask(col: &mut [f32], bias: &[f32], m: &[f32], scale: f3
     )
 }
 
-/// `acc[j] += w · m[j]` over one 64-bit word's bits, for the MMSE accumulation.
+/// `acc[j] += w · m[j]` over one 64-bit word's bits, for the MMSE accumulation. The bit
+/// selects `w` or `+0.0` through an integer mask (no int-to-float conversion), which
+/// vectorises; adding `+0.0` leaves every accumulator bit-identical to skipping it.
 #[inline(always)]
 pub(crate) fn accumulate_word(acc: &mut [f64; 64], word: u64, w: f64) {
+    let wb = w.to_bits();
     for (b, a) in acc.iter_mut().enumerate() {
-        *a += w * ((word >> b) & 1) as f64;
+        let sel = 0u64.wrapping_sub((word >> b) & 1);
+        *a += f64::from_bits(wb & sel);
     }
 }
 
@@ -212,6 +285,26 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn parallel_rows_dot_is_bit_identical() {
+        let (rows, cols) = (300, 1000);
+        let w: Vec<f32> = (0..rows * cols)
+            .map(|i| ((i * 37 % 101) as f32 - 50.0) / 70.0)
+            .collect();
+        let x: Vec<f32> = (0..3 * cols)
+            .map(|i| ((i * 13 % 29) as f32 - 14.0) / 9.0)
+            .collect();
+        let mut a = vec![0.0; 3 * rows];
+        let mut b = vec![0.0; 3 * rows];
+        rows_dot(&w, rows, cols, &x, 3, &mut a);
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        pool.install(|| rows_dot_par(&w, rows, cols, &x, 3, &mut b, &mut Vec::new()));
+        assert_eq!(a, b);
     }
 
     #[test]

@@ -64,6 +64,7 @@
 pub struct ReadmeDoctests;
 
 pub mod adapt;
+mod engine;
 pub mod error;
 pub mod filter;
 mod kernels;

@@ -499,9 +499,9 @@ impl MaskedMlp {
             self.n_out() * self.n_in(),
             jac.len(),
         )?;
+        ws.ensure_jacobian(self);
         let n_in = self.n_in();
         let cols = n_in + 1;
-        ws.ensure_jacobian(self);
         // Column 0: the value; columns 1..=n_in: tangents. Start from [x | I].
         let cur = &mut ws.jac_a;
         cur[..n_in * cols].fill(0.0);
@@ -509,21 +509,49 @@ impl MaskedMlp {
         for i in 0..n_in {
             cur[(i + 1) * n_in + i] = 1.0;
         }
+        self.jacobian_from(0, mask, jac, ws);
+        Ok(())
+    }
+
+    /// Forward-mode Jacobian from layer `from` on: `ws.jac_a` holds the input of layer
+    /// `from` and its tangents, `[value | ∂/∂x_1 | …]` column-major.
+    pub(crate) fn jacobian_from(
+        &self,
+        from: usize,
+        mask: Mask<'_>,
+        jac: &mut [f32],
+        ws: &mut Workspace,
+    ) {
+        let n_in = self.n_in();
+        let cols = n_in + 1;
         let n_layers = self.layers.len();
-        for l in 0..n_layers {
+        for l in from..n_layers {
             let layer = &self.layers[l];
             let (src, dst) = (
                 &ws.jac_a[..layer.n_in * cols],
                 &mut ws.jac_b[..layer.n_out * cols],
             );
-            matmul(
-                MatMut::from_column_major_slice_mut(dst, layer.n_out, cols),
-                Accum::Replace,
-                layer.w(),
-                MatRef::from_column_major_slice(src, layer.n_in, cols),
-                1.0f32,
-                Par::Seq,
-            );
+            if cols <= 4 {
+                // Value and tangents in one pass over each weight row.
+                crate::kernels::rows_dot_par(
+                    &layer.weight,
+                    layer.n_out,
+                    layer.n_in,
+                    src,
+                    cols,
+                    dst,
+                    &mut ws.rows_scratch,
+                );
+            } else {
+                matmul(
+                    MatMut::from_column_major_slice_mut(dst, layer.n_out, cols),
+                    Accum::Replace,
+                    layer.w(),
+                    MatRef::from_column_major_slice(src, layer.n_in, cols),
+                    1.0f32,
+                    Par::Seq,
+                );
+            }
             let (value, tangents) = dst.split_at_mut(layer.n_out);
             for (v, &b) in value.iter_mut().zip(&layer.bias) {
                 *v += b;
@@ -548,7 +576,6 @@ impl MaskedMlp {
                 }
             }
         }
-        Ok(())
     }
 
     /// The input Jacobian, allocating (convenience for [`MaskedMlp::input_jacobian_into`]).
@@ -758,8 +785,9 @@ pub struct Workspace {
     a: Vec<Vec<f32>>,
     dz_a: Vec<f32>,
     dz_b: Vec<f32>,
-    jac_a: Vec<f32>,
+    pub(crate) jac_a: Vec<f32>,
     jac_b: Vec<f32>,
+    rows_scratch: Vec<f32>,
 }
 
 impl Workspace {
@@ -778,10 +806,11 @@ impl Workspace {
         grow(&mut self.dz_b, w);
     }
 
-    fn ensure_jacobian(&mut self, model: &MaskedMlp) {
+    pub(crate) fn ensure_jacobian(&mut self, model: &MaskedMlp) {
         let w = model.max_width() * (model.n_in() + 1);
         grow(&mut self.jac_a, w);
         grow(&mut self.jac_b, w);
+        grow(&mut self.rows_scratch, (model.max_width() + 64) * 4);
     }
 }
 

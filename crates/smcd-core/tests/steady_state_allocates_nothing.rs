@@ -36,11 +36,7 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static GLOBAL: Counting = Counting;
 
-fn count_allocations(threads: usize, spec: MaskSpec) -> usize {
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .unwrap();
+fn count_allocations(pool: &rayon::ThreadPool, spec: MaskSpec) -> usize {
     pool.install(|| {
         let model = random_model(9, &[2, 128, 128, 2], spec, 0.5, Activation::Relu);
         let cfg = FilterConfig {
@@ -76,9 +72,21 @@ fn count_allocations(threads: usize, spec: MaskSpec) -> usize {
 
 #[test]
 fn no_allocation_in_steady_state() {
-    for threads in [1, 2] {
+    // Every pool lives until the end: a pool's threads freeing their thread-locals as
+    // they exit would otherwise be counted against another pool's run.
+    let pools: Vec<rayon::ThreadPool> = [1, 2]
+        .iter()
+        .map(|&t| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(t)
+                .build()
+                .unwrap()
+        })
+        .collect();
+    for pool in &pools {
+        let threads = pool.current_num_threads();
         for spec in [MaskSpec::Last, MaskSpec::All] {
-            let n = count_allocations(threads, spec.clone());
+            let n = count_allocations(pool, spec.clone());
             assert_eq!(
                 n, 0,
                 "{threads} threads, {spec:?}: {n} allocations in 100 steps"

@@ -1,0 +1,457 @@
+//! The particle-batch forward pass behind [`crate::SmcdFilter`].
+//!
+//! Notation: `k0` is the first masked hidden activation, of width `w0`, and `h` its
+//! (unmasked) value at the current input, shared by every particle. Particle `n` feeds
+//! `h ⊙ m_n / (1 - p)` into layer `k0 + 1`, so that layer's pre-activation is
+//! `W · diag(h / (1 - p)) · m_n = Σ_j fold_j W[:, j] m_nj`. Two ways to evaluate it:
+//!
+//! - **GEMM**: keep the active columns (`h_j ≠ 0`, about half under ReLU), fold `h/(1-p)`
+//!   into them and multiply by the 0/1 mask columns of a chunk of particles (one f32
+//!   GEMM per chunk); the rest of the network runs per chunk as GEMMs.
+//! - **Look-up table** (`k0 + 1` is the output layer): tabulate the partial sums of every
+//!   8-bit (or 4-bit) group of mask bits once, then each particle's output is one look-up
+//!   per group.
+//!
+//! Both give a *base* (the layer `k0 + 1` pre-activation without bias, or the output) that
+//! is linear in the mask bits of activation `k0`. After resampling, particles that share
+//! an ancestor have identical masks until their bit flips, so the filter evaluates the
+//! base once per distinct ancestor and corrects each particle for its few flipped bits:
+//! `± fold_j W[:, j]` per flip.
+
+use faer::linalg::matmul::matmul;
+use faer::{Accum, MatMut, MatRef, Par};
+
+use crate::kernels::{bias_relu_mask, dot, rows_dot_par, unpack_bits};
+use crate::mlp::{Activation, MaskedMlp, Workspace, grow};
+
+/// Per-thread scratch for one chunk of particles.
+#[derive(Debug, Default)]
+pub(crate) struct ChunkScratch {
+    gathered: Vec<f32>,
+    pub(crate) act_a: Vec<f32>,
+    act_b: Vec<f32>,
+    mbuf: Vec<f32>,
+}
+
+impl ChunkScratch {
+    /// Grow every buffer for `count` particles (a no-op once grown).
+    pub(crate) fn ensure(&mut self, model: &MaskedMlp, count: usize) {
+        let mw = model.max_width();
+        grow(&mut self.gathered, mw * count);
+        grow(&mut self.act_a, mw * count);
+        grow(&mut self.act_b, mw * count);
+        grow(&mut self.mbuf, mw);
+    }
+}
+
+/// Precomputed and per-input shared data of the particle forward.
+#[derive(Debug)]
+pub(crate) struct Engine {
+    k0: usize,
+    w0: usize,
+    off0: usize,
+    /// Whether activation `k0` feeds the output layer directly (look-up table path).
+    pub(crate) lut_case: bool,
+    /// Rows of the base: the width of layer `k0 + 1`.
+    pub(crate) base_rows: usize,
+    /// `W_{k0+1}` transposed: column `j` of the weight, contiguous.
+    w_next_t: Vec<f32>,
+    /// Ping-pong buffers for the prefix: `[value | tangents]`, column-major.
+    buf_a: Vec<f32>,
+    buf_b: Vec<f32>,
+    rows_scratch: Vec<f32>,
+    /// Columns carried through the prefix: the value, plus the `n_in` tangents when
+    /// `n_in ≤ 3` (then a Jacobian at the same input reuses them).
+    cols: usize,
+    /// The input the prefix was last computed at.
+    cached_x: Vec<f32>,
+    h: Vec<f32>,
+    /// `h_j / (1 - p)`, zero where `h_j = 0`.
+    fold: Vec<f32>,
+    active: Vec<u32>,
+    /// Active columns of `W_{k0+1}` scaled by `fold`, column-major `base_rows × active`.
+    w_active: Vec<f32>,
+    lut: Vec<f32>,
+    lut_bits: usize,
+}
+
+#[inline]
+fn bit(words: &[u64], i: usize) -> bool {
+    (words[i >> 6] >> (i & 63)) & 1 == 1
+}
+
+impl Engine {
+    pub(crate) fn new(model: &MaskedMlp) -> Self {
+        let first = model.layout.entries()[0];
+        let k0 = first.layer;
+        let next = &model.layers[k0 + 1];
+        let (n_next, w0) = (next.n_out, first.width);
+        let mut w_next_t = vec![0.0; n_next * w0];
+        for o in 0..n_next {
+            for j in 0..w0 {
+                w_next_t[j * n_next + o] = next.weight[o * w0 + j];
+            }
+        }
+        let mw = model.max_width();
+        Engine {
+            k0,
+            w0,
+            off0: first.offset,
+            lut_case: k0 + 1 == model.layers.len() - 1,
+            base_rows: n_next,
+            w_next_t,
+            buf_a: vec![0.0; mw * 4],
+            buf_b: vec![0.0; mw * 4],
+            rows_scratch: vec![0.0; (mw + 64) * 4],
+            cols: if model.n_in() <= 3 {
+                model.n_in() + 1
+            } else {
+                1
+            },
+            cached_x: Vec::with_capacity(model.n_in()),
+            h: vec![0.0; mw],
+            fold: vec![0.0; w0],
+            active: Vec::with_capacity(w0),
+            w_active: vec![0.0; n_next * w0],
+            // Room for the larger (8-bit) table, so switching sizes never allocates.
+            lut: if k0 + 1 == model.layers.len() - 1 {
+                vec![0.0; w0.div_ceil(4) * 256 * n_next]
+            } else {
+                Vec::new()
+            },
+            lut_bits: 4,
+        }
+    }
+
+    /// Expected cost ratio of correcting one particle's flips against evaluating it:
+    /// whether sharing work between particles of one ancestor pays at flip probability `q`.
+    pub(crate) fn corrections_pay(&self, q: f64) -> bool {
+        q * self.w0 as f64 * 8.0 <= self.active.len().max(1) as f64
+    }
+
+    /// Compute everything shared at input `x`. `rows` is the number of mask sets that
+    /// will be evaluated (it picks the table size).
+    pub(crate) fn prepare(&mut self, model: &MaskedMlp, x: &[f32], rows: usize) {
+        let (n_in, cols) = (model.n_in(), self.cols);
+        let a = &mut self.buf_a[..n_in * cols];
+        a.fill(0.0);
+        a[..n_in].copy_from_slice(x);
+        if cols > 1 {
+            for i in 0..n_in {
+                a[(i + 1) * n_in + i] = 1.0;
+            }
+        }
+        for l in 0..=self.k0 {
+            let layer = &model.layers[l];
+            let (src, dst) = (
+                &self.buf_a[..layer.n_in * cols],
+                &mut self.buf_b[..layer.n_out * cols],
+            );
+            rows_dot_par(
+                &layer.weight,
+                layer.n_out,
+                layer.n_in,
+                src,
+                cols,
+                dst,
+                &mut self.rows_scratch,
+            );
+            let (value, tangents) = dst.split_at_mut(layer.n_out);
+            for j in 0..layer.n_out {
+                let z = value[j] + layer.bias[j];
+                value[j] = model.activation.apply(z);
+                if cols > 1 {
+                    let d = model.activation.derivative(z);
+                    for t in 0..cols - 1 {
+                        tangents[t * layer.n_out + j] *= d;
+                    }
+                }
+            }
+            std::mem::swap(&mut self.buf_a, &mut self.buf_b);
+        }
+        self.h[..self.w0].copy_from_slice(&self.buf_a[..self.w0]);
+        self.cached_x.clear();
+        self.cached_x.extend_from_slice(x);
+        let scale = model.mask_scale();
+        self.active.clear();
+        for j in 0..self.w0 {
+            let f = self.h[j] * scale;
+            self.fold[j] = f;
+            if f != 0.0 {
+                self.active.push(j as u32);
+            }
+        }
+        let n = self.base_rows;
+        if self.lut_case {
+            // Table [group][pattern][out] of Σ_{bits b of pattern} fold_j W[:, j].
+            self.lut_bits = if rows >= 256 { 8 } else { 4 };
+            let bits = self.lut_bits;
+            let patterns = 1usize << bits;
+            let groups = self.w0.div_ceil(bits);
+            grow(&mut self.lut, groups * patterns * n);
+            for g in 0..groups {
+                let table = &mut self.lut[g * patterns * n..(g + 1) * patterns * n];
+                table[..n].fill(0.0);
+                for p in 1..patterns {
+                    let j = g * bits + p.trailing_zeros() as usize;
+                    let prev = p & (p - 1);
+                    for o in 0..n {
+                        let v = if j < self.w0 {
+                            self.w_next_t[j * n + o] * self.fold[j]
+                        } else {
+                            0.0
+                        };
+                        table[p * n + o] = table[prev * n + o] + v;
+                    }
+                }
+            }
+        } else {
+            for (c, &j) in self.active.iter().enumerate() {
+                let f = self.fold[j as usize];
+                let src = &self.w_next_t[j as usize * n..(j as usize + 1) * n];
+                for (d, &w) in self.w_active[c * n..(c + 1) * n].iter_mut().zip(src) {
+                    *d = w * f;
+                }
+            }
+        }
+    }
+
+    /// The base of `count` mask sets (`masks(k)` gives set `k`'s words) into `dst`
+    /// (`base_rows × count`, column per set). In the table case the base is the output,
+    /// bias included; otherwise it is layer `k0 + 1`'s pre-activation without bias.
+    pub(crate) fn eval_base<'m>(
+        &self,
+        model: &MaskedMlp,
+        masks: impl Fn(usize) -> &'m [u64],
+        count: usize,
+        dst: &mut [f32],
+        s: &mut ChunkScratch,
+    ) {
+        let n = self.base_rows;
+        if self.lut_case {
+            let next = &model.layers[self.k0 + 1];
+            let bits = self.lut_bits;
+            let patterns = 1usize << bits;
+            let groups = self.w0.div_ceil(bits);
+            let per_word = 64 / bits;
+            let low = (1u64 << bits) - 1;
+            let lut = &self.lut;
+            for (k, y) in dst.chunks_exact_mut(n).enumerate().take(count) {
+                let words = masks(k);
+                let base_word = self.off0 / 64;
+                let entry = |g: usize| {
+                    let word = words[base_word + g / per_word];
+                    let p = ((word >> ((g % per_word) * bits)) & low) as usize;
+                    &lut[(g * patterns + p) * n..(g * patterns + p + 1) * n]
+                };
+                if n <= 8 {
+                    // Four independent partial sums hide the latency of the additions.
+                    let mut acc = [[0.0f32; 8]; 4];
+                    let full = groups / 4 * 4;
+                    for g in (0..full).step_by(4) {
+                        for (u, a) in acc.iter_mut().enumerate() {
+                            for (x, &v) in a.iter_mut().zip(entry(g + u)) {
+                                *x += v;
+                            }
+                        }
+                    }
+                    for g in full..groups {
+                        for (x, &v) in acc[0].iter_mut().zip(entry(g)) {
+                            *x += v;
+                        }
+                    }
+                    for (o, v) in y.iter_mut().enumerate() {
+                        *v = next.bias[o] + ((acc[0][o] + acc[1][o]) + (acc[2][o] + acc[3][o]));
+                    }
+                } else {
+                    y.copy_from_slice(&next.bias);
+                    for g in 0..groups {
+                        for (a, &v) in y.iter_mut().zip(entry(g)) {
+                            *a += v;
+                        }
+                    }
+                }
+            }
+            return;
+        }
+        let na = self.active.len();
+        s.ensure(model, count);
+        for k in 0..count {
+            let m = &mut s.mbuf[..self.w0];
+            unpack_bits(masks(k), self.off0, m);
+            let col = &mut s.gathered[k * na..(k + 1) * na];
+            for (v, &j) in col.iter_mut().zip(&self.active) {
+                *v = m[j as usize];
+            }
+        }
+        matmul(
+            MatMut::from_column_major_slice_mut(&mut dst[..n * count], n, count),
+            Accum::Replace,
+            MatRef::from_column_major_slice(&self.w_active[..n * na], n, na),
+            MatRef::from_column_major_slice(&s.gathered[..na * count], na, count),
+            1.0f32,
+            Par::Seq,
+        );
+    }
+
+    /// If the prefix was last computed at exactly `x` with tangents, write activation
+    /// `k0` under `mask` (value and tangents, `[value | ∂/∂x_i]`) into `ws.jac_a` so that
+    /// the Jacobian can continue from layer `k0 + 1`; returns that layer, or `None`.
+    pub(crate) fn cached_jacobian_start(
+        &self,
+        model: &MaskedMlp,
+        x: &[f32],
+        mask: &[f32],
+        ws: &mut Workspace,
+    ) -> Option<usize> {
+        let same = self.cols > 1
+            && self.cached_x.len() == x.len()
+            && self
+                .cached_x
+                .iter()
+                .zip(x)
+                .all(|(a, b)| a.to_bits() == b.to_bits());
+        if !same {
+            return None;
+        }
+        ws.ensure_jacobian(model);
+        let (w0, cols, scale) = (self.w0, self.cols, model.mask_scale());
+        let m = &mask[self.off0..self.off0 + w0];
+        for c in 0..cols {
+            let src = &self.buf_a[c * w0..(c + 1) * w0];
+            let dst = &mut ws.jac_a[c * w0..(c + 1) * w0];
+            for ((d, &v), &mj) in dst.iter_mut().zip(src).zip(m) {
+                *d = v * (mj * scale);
+            }
+        }
+        Some(self.k0 + 1)
+    }
+
+    /// [`Engine::eval_base`] into the scratch's activation buffer (GEMM case).
+    pub(crate) fn eval_base_into_act<'m>(
+        &self,
+        model: &MaskedMlp,
+        masks: impl Fn(usize) -> &'m [u64],
+        count: usize,
+        s: &mut ChunkScratch,
+    ) {
+        let mut act = std::mem::take(&mut s.act_a);
+        self.eval_base(model, masks, count, &mut act, s);
+        s.act_a = act;
+    }
+
+    /// Add to a base column the effect of the bits of activation `k0` that differ
+    /// between `new` and `old` (a particle and its ancestor).
+    #[inline]
+    pub(crate) fn correct(&self, col: &mut [f32], new: &[u64], old: &[u64]) {
+        let n = self.base_rows;
+        let (lo, hi) = (self.off0, self.off0 + self.w0);
+        for w in lo / 64..hi.div_ceil(64) {
+            let mut diff = new[w] ^ old[w];
+            while diff != 0 {
+                let b = diff.trailing_zeros() as usize;
+                diff &= diff - 1;
+                let pos = w * 64 + b;
+                if pos < lo || pos >= hi {
+                    continue;
+                }
+                let j = pos - lo;
+                let f = self.fold[j];
+                if f == 0.0 {
+                    continue;
+                }
+                let f = if bit(new, pos) { f } else { -f };
+                let src = &self.w_next_t[j * n..(j + 1) * n];
+                for (c, &w) in col.iter_mut().zip(src) {
+                    *c += f * w;
+                }
+            }
+        }
+    }
+
+    /// From layer `k0 + 1` pre-activations without bias (`s.act_a`, `base_rows × count`)
+    /// to the outputs, each particle's later masks from `masks(k)`.
+    pub(crate) fn finish<'m>(
+        &self,
+        model: &MaskedMlp,
+        masks: impl Fn(usize) -> &'m [u64],
+        count: usize,
+        preds: &mut [f32],
+        s: &mut ChunkScratch,
+    ) {
+        let n_layers = model.layers.len();
+        let mw = model.max_width();
+        grow(&mut s.act_b, mw * count);
+        grow(&mut s.mbuf, mw);
+        let scale = model.mask_scale();
+        let act = model.activation;
+        let mut l = self.k0 + 1;
+        loop {
+            let layer = &model.layers[l];
+            let width = layer.n_out;
+            let z = &mut s.act_a[..width * count];
+            if l == n_layers - 1 {
+                for (y, col) in preds
+                    .chunks_exact_mut(width)
+                    .zip(z.chunks_exact(width))
+                    .take(count)
+                {
+                    for ((v, &zv), &b) in y.iter_mut().zip(col).zip(&layer.bias) {
+                        *v = zv + b;
+                    }
+                }
+                return;
+            }
+            let entry = model.layout.entry_for(l);
+            for (k, col) in z.chunks_exact_mut(width).enumerate().take(count) {
+                match (entry, act) {
+                    (Some(e), Activation::Relu) => {
+                        let m = &mut s.mbuf[..width];
+                        unpack_bits(masks(k), e.offset, m);
+                        bias_relu_mask(col, &layer.bias, m, scale);
+                    }
+                    (Some(e), _) => {
+                        let m = &mut s.mbuf[..width];
+                        unpack_bits(masks(k), e.offset, m);
+                        for ((v, &b), &mj) in col.iter_mut().zip(&layer.bias).zip(m.iter()) {
+                            *v = act.apply(*v + b) * (mj * scale);
+                        }
+                    }
+                    (None, _) => {
+                        for (v, &b) in col.iter_mut().zip(&layer.bias) {
+                            *v = act.apply(*v + b);
+                        }
+                    }
+                }
+            }
+            let nl = &model.layers[l + 1];
+            if l + 1 == n_layers - 1 && nl.n_out <= 8 {
+                // A narrow output layer: dot products beat a matrix product with few rows.
+                for (y, col) in preds
+                    .chunks_exact_mut(nl.n_out)
+                    .zip(z.chunks_exact(width))
+                    .take(count)
+                {
+                    for (o, v) in y.iter_mut().enumerate() {
+                        *v = dot(&nl.weight[o * width..(o + 1) * width], col) + nl.bias[o];
+                    }
+                }
+                return;
+            }
+            matmul(
+                MatMut::from_column_major_slice_mut(
+                    &mut s.act_b[..nl.n_out * count],
+                    nl.n_out,
+                    count,
+                ),
+                Accum::Replace,
+                nl.w(),
+                MatRef::from_column_major_slice(&s.act_a[..width * count], width, count),
+                1.0f32,
+                Par::Seq,
+            );
+            std::mem::swap(&mut s.act_a, &mut s.act_b);
+            l += 1;
+        }
+    }
+}

@@ -5,6 +5,9 @@
 //! and runs under `pulp`'s runtime dispatch, which compiles the body for AVX2+FMA where
 //! the CPU has it and falls back to baseline x86-64 otherwise.
 
+use faer::linalg::matmul::matmul;
+use faer::{Accum, MatMut, MatRef, Par};
+
 /// `0/1` as f32 for every bit of a byte, least significant bit first.
 static BYTE_BITS: [[f32; 8]; 256] = {
     let mut t = [[0.0f32; 8]; 256];
@@ -200,6 +203,40 @@ pub(crate) fn rows_dot_par(
     }
     let _ = scratch;
     rows_dot(w, rows, cols, x, k, out);
+}
+
+/// `dst = lhs · rhs` as faer GEMMs over fixed blocks of `MATMUL_BLOCK` rows of `dst`,
+/// run in parallel with rayon when the product is large. The blocks depend only on the
+/// shapes, never on the number of threads, so the result is bit-identical for any pool.
+pub(crate) fn matmul_rows(dst: MatMut<'_, f32>, lhs: MatRef<'_, f32>, rhs: MatRef<'_, f32>) {
+    let (m, n) = (dst.nrows(), dst.ncols());
+    let k = lhs.ncols();
+    if m >= 2 * MATMUL_BLOCK && m * n * k >= 1 << 20 {
+        split_rows(dst, lhs, rhs);
+    } else {
+        matmul(dst, Accum::Replace, lhs, rhs, 1.0f32, Par::Seq);
+    }
+}
+
+/// Rows per block of [`matmul_rows`].
+const MATMUL_BLOCK: usize = 128;
+
+fn split_rows(dst: MatMut<'_, f32>, lhs: MatRef<'_, f32>, rhs: MatRef<'_, f32>) {
+    let m = dst.nrows();
+    if m <= MATMUL_BLOCK {
+        matmul(dst, Accum::Replace, lhs, rhs, 1.0f32, Par::Seq);
+        return;
+    }
+    let mid = m.div_ceil(MATMUL_BLOCK) / 2 * MATMUL_BLOCK;
+    let (d0, d1) = dst.split_at_row_mut(mid);
+    let (l0, l1) = lhs.split_at_row(mid);
+    #[cfg(feature = "parallel")]
+    rayon::join(|| split_rows(d0, l0, rhs), || split_rows(d1, l1, rhs));
+    #[cfg(not(feature = "parallel"))]
+    {
+        split_rows(d0, l0, rhs);
+        split_rows(d1, l1, rhs);
+    }
 }
 
 /// `col[j] = act(col[j] + bias[j]) · m[j] · scale` for ReLU, vectorised.

@@ -6,6 +6,7 @@ use faer::{Accum, MatMut, MatRef, Par};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result, check_finite_f32, check_len, shape};
+use crate::kernels::matmul_rows;
 
 /// The nonlinearity between dense layers (none after the last one).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -633,13 +634,10 @@ impl MaskedMlp {
             };
             let dz = &ws.dz_a[..layer.n_out * batch];
             // dW = dZ · Aᵀ
-            matmul(
+            matmul_rows(
                 MatMut::from_row_major_slice_mut(&mut grads.weights[l], layer.n_out, layer.n_in),
-                Accum::Replace,
                 MatRef::from_column_major_slice(dz, layer.n_out, batch),
                 MatRef::from_column_major_slice(input, layer.n_in, batch).transpose(),
-                1.0f32,
-                Par::Seq,
             );
             let db = &mut grads.biases[l];
             db.fill(0.0);
@@ -654,21 +652,37 @@ impl MaskedMlp {
             if l > 0 {
                 // dA = Wᵀ dZ, then through the mask scale and activation derivative.
                 let da = &mut ws.dz_b[..layer.n_in * batch];
-                matmul(
+                matmul_rows(
                     MatMut::from_column_major_slice_mut(da, layer.n_in, batch),
-                    Accum::Replace,
                     layer.w().transpose(),
                     MatRef::from_column_major_slice(dz, layer.n_out, batch),
-                    1.0f32,
-                    Par::Seq,
                 );
                 let k = l - 1;
                 let width = layer.n_in;
                 let zk = &ws.z[k];
+                let entry = self.layout.entry_for(k).copied();
+                let (scale, d, act) = (self.mask_scale(), self.mask_dim(), self.activation);
                 for b in 0..batch {
-                    for j in 0..width {
-                        let i = b * width + j;
-                        da[i] *= self.activation.derivative(zk[i]) * self.unit_scale(k, j, b, mask);
+                    let col = &mut da[b * width..(b + 1) * width];
+                    let zc = &zk[b * width..(b + 1) * width];
+                    let m: Option<&[f32]> = match (entry, mask) {
+                        (None, _) | (_, Mask::Eval) => None,
+                        (Some(e), Mask::Shared(m)) => Some(&m[e.offset..e.offset + width]),
+                        (Some(e), Mask::PerSample(m)) => {
+                            Some(&m[b * d + e.offset..b * d + e.offset + width])
+                        }
+                    };
+                    match m {
+                        None => {
+                            for (v, &z) in col.iter_mut().zip(zc) {
+                                *v *= act.derivative(z);
+                            }
+                        }
+                        Some(m) => {
+                            for ((v, &z), &mj) in col.iter_mut().zip(zc).zip(m) {
+                                *v *= act.derivative(z) * (mj * scale);
+                            }
+                        }
                     }
                 }
                 std::mem::swap(&mut ws.dz_a, &mut ws.dz_b);
@@ -680,13 +694,10 @@ impl MaskedMlp {
 
 /// `z = W · input + b` for a batch stored column per sample.
 pub(crate) fn dense_forward(layer: &Layer, input: &[f32], batch: usize, z: &mut [f32]) {
-    matmul(
+    matmul_rows(
         MatMut::from_column_major_slice_mut(z, layer.n_out, batch),
-        Accum::Replace,
         layer.w(),
         MatRef::from_column_major_slice(input, layer.n_in, batch),
-        1.0f32,
-        Par::Seq,
     );
     for col in z.chunks_exact_mut(layer.n_out) {
         for (v, &b) in col.iter_mut().zip(&layer.bias) {

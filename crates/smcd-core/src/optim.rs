@@ -122,16 +122,33 @@ impl Optimizer {
     }
 }
 
+/// Elements per parallel Adam work unit.
+const ADAM_BLOCK: usize = 1 << 14;
+
 #[inline]
 fn adam(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], step_size: f32, inv_bc2: f32) {
-    crate::kernels::with_simd(
-        #[inline(always)]
-        || {
-            for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
-                *m = BETA1 * *m + (1.0 - BETA1) * g;
-                *v = BETA2 * *v + (1.0 - BETA2) * g * g;
-                *p -= step_size * *m / ((*v * inv_bc2).sqrt() + EPS);
-            }
-        },
-    )
+    let block = |p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]| {
+        crate::kernels::with_simd(
+            #[inline(always)]
+            || {
+                for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+                    *m = BETA1 * *m + (1.0 - BETA1) * g;
+                    *v = BETA2 * *v + (1.0 - BETA2) * g * g;
+                    *p -= step_size * *m / ((*v * inv_bc2).sqrt() + EPS);
+                }
+            },
+        )
+    };
+    #[cfg(feature = "parallel")]
+    if p.len() > 2 * ADAM_BLOCK {
+        use rayon::prelude::*;
+        // Element-wise, so the split never changes a result.
+        p.par_chunks_mut(ADAM_BLOCK)
+            .zip(g.par_chunks(ADAM_BLOCK))
+            .zip(m.par_chunks_mut(ADAM_BLOCK))
+            .zip(v.par_chunks_mut(ADAM_BLOCK))
+            .for_each(|(((p, g), m), v)| block(p, g, m, v));
+        return;
+    }
+    block(p, g, m, v);
 }

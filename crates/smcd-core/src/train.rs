@@ -1,9 +1,9 @@
 //! Training a dropout MLP in Rust: multi-task (pooled) minibatch Adam and Reptile.
 //!
-//! Both are deterministic under a seed for any number of threads: minibatches are split
-//! into fixed sub-batches of [`SUB_BATCH`] samples whose gradients are computed in
-//! parallel and summed in a fixed order; dropout masks and shuffles come from streams
-//! keyed by `(seed, epoch, batch)`.
+//! Both are deterministic under a seed for any number of threads: the large matrix
+//! products of a minibatch run in parallel over fixed blocks of rows (each result entry is
+//! computed the same way whatever the pool), and dropout masks and shuffles come from
+//! streams keyed by `(seed, epoch, batch)`.
 
 use serde::{Deserialize, Serialize};
 
@@ -11,9 +11,6 @@ use crate::error::{Error, Result, check_finite_f32, check_len};
 use crate::mlp::{Activation, Gradients, Layer, Mask, MaskSpec, MaskedMlp, Workspace};
 use crate::optim::{Optimizer, OptimizerKind, TrainableLayers};
 use crate::rng::{Domain, Rng};
-
-/// Samples per gradient work unit.
-pub const SUB_BATCH: usize = 32;
 
 /// Training data: `x` is `len × n_in`, `y` is `len × n_out` (row-major), and samples
 /// `task_offsets[t] .. task_offsets[t + 1]` belong to task `t`.
@@ -222,20 +219,17 @@ struct Trainer {
     bx: Vec<f32>,
     by: Vec<f32>,
     masks: Vec<f32>,
-    subs: Vec<(Workspace, Gradients, f32)>,
+    ws: Workspace,
     grads: Gradients,
 }
 
 impl Trainer {
     fn new(model: &MaskedMlp, batch: usize) -> Self {
-        let n_sub = batch.div_ceil(SUB_BATCH);
         Trainer {
             bx: vec![0.0; batch * model.n_in()],
             by: vec![0.0; batch * model.n_out()],
             masks: vec![0.0; batch * model.mask_dim()],
-            subs: (0..n_sub)
-                .map(|_| (Workspace::default(), Gradients::zeros_like(model), 0.0))
-                .collect(),
+            ws: Workspace::default(),
             grads: Gradients::zeros_like(model),
         }
     }
@@ -257,50 +251,19 @@ impl Trainer {
                 .copy_from_slice(&data.y[i * n_out..(i + 1) * n_out]);
         }
         fill_dropout(&mut self.masks[..b * d], model.dropout(), rng);
-        let (bx, by, masks) = (&self.bx, &self.by, &self.masks);
-        let work = |s: usize, sub: &mut (Workspace, Gradients, f32)| -> Result<()> {
-            let lo = s * SUB_BATCH;
-            let hi = (lo + SUB_BATCH).min(b);
-            if lo >= hi {
-                sub.2 = 0.0;
-                return Ok(());
-            }
-            let mask = if d == 0 {
-                Mask::Eval
-            } else {
-                Mask::PerSample(&masks[lo * d..hi * d])
-            };
-            let (ws, g, loss) = sub;
-            *loss = model.loss_and_grad(
-                &bx[lo * n_in..hi * n_in],
-                &by[lo * n_out..hi * n_out],
-                hi - lo,
-                mask,
-                g,
-                ws,
-            )?;
-            Ok(())
+        let mask = if d == 0 {
+            Mask::Eval
+        } else {
+            Mask::PerSample(&self.masks[..b * d])
         };
-        let n_sub = b.div_ceil(SUB_BATCH);
-        #[cfg(feature = "parallel")]
-        {
-            use rayon::prelude::*;
-            self.subs[..n_sub]
-                .par_iter_mut()
-                .enumerate()
-                .try_for_each(|(s, sub)| work(s, sub))?;
-        }
-        #[cfg(not(feature = "parallel"))]
-        for (s, sub) in self.subs[..n_sub].iter_mut().enumerate() {
-            work(s, sub)?;
-        }
-        self.grads.zero();
-        let mut loss = 0.0f32;
-        for (s, (_, g, l)) in self.subs[..n_sub].iter().enumerate() {
-            let size = (b - s * SUB_BATCH).min(SUB_BATCH) as f32 / b as f32;
-            self.grads.add_scaled(g, size);
-            loss += size * l;
-        }
+        let loss = model.loss_and_grad(
+            &self.bx[..b * n_in],
+            &self.by[..b * n_out],
+            b,
+            mask,
+            &mut self.grads,
+            &mut self.ws,
+        )?;
         Ok(loss)
     }
 }

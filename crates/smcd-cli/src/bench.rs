@@ -48,6 +48,8 @@ pub fn peak_rss_mib() -> Option<f64> {
 }
 
 struct Timings {
+    /// Peak resident memory after the filter steps, before the GEMM-only buffers exist.
+    filter_peak_rss_mib: Option<f64>,
     step_ms: f64,
     jacobian_ms: f64,
     step_plus_jacobian_ms: f64,
@@ -88,6 +90,7 @@ fn measure(args: &BenchArgs, threads: usize) -> Result<Timings> {
             both_t.push((t2 - t0).as_secs_f64() * 1e3);
         }
     }
+    let filter_peak_rss_mib = peak_rss_mib();
     // The masked layers' GEMMs alone, at the shapes a dense implementation multiplies.
     let par = if threads > 1 {
         Par::rayon(threads)
@@ -135,6 +138,7 @@ fn measure(args: &BenchArgs, threads: usize) -> Result<Timings> {
     }
     std::hint::black_box((&h, &y));
     Ok(Timings {
+        filter_peak_rss_mib,
         step_ms: median(&mut step_t),
         jacobian_ms: median(&mut jac_t),
         step_plus_jacobian_ms: median(&mut both_t),
@@ -212,6 +216,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         "gemm_only_ms": t.gemm_ms,
         "step_over_gemm": t.step_ms / t.gemm_ms,
         "peak_rss_mib": rss,
+        "filter_peak_rss_mib": t.filter_peak_rss_mib,
         "peers": peers,
     });
     if args.json {
@@ -237,8 +242,10 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         t.gemm_ms,
         t.step_ms / t.gemm_ms
     );
-    if let Some(r) = rss {
-        println!("  peak resident memory      {r:>10.1} MiB");
+    if let (Some(r), Some(f)) = (rss, t.filter_peak_rss_mib) {
+        println!(
+            "  peak resident memory      {r:>10.1} MiB  ({f:.1} MiB before the GEMM-only buffers)"
+        );
     }
     for (imp, v) in &peers {
         println!(

@@ -1,0 +1,332 @@
+//! Online adaptation during control (appendix A.4, DESIGN §6): a two-link arm with a
+//! telescoping second link follows a target moving on a circle, under the resolved-rate
+//! PD law `u = -K1 J†(x - x_g) - K2 q̇` with `J` the *adapter's* input Jacobian.
+//!
+//! One control step `k` (time `k · dt_s`):
+//! 1. the arm has link lengths `l1 = first_link_m`, `l2(k) = 1 + 0.25 sin(πk/20)`; the
+//!    adapter is told them through [`ArmAdapter::set_link_lengths`] (only oracles listen);
+//! 2. the end effector `x_k = fk(q_k)` is measured with noise `ε ~ N(0, obs_noise_std²)`,
+//!    and the adapter observes `(wrap(q_k), x_k + ε)`;
+//! 3. the error `|x_k - x_g(k)|` is recorded (noise-free);
+//! 4. the adapter's (updated) Jacobian `J` at `q_k` gives
+//!    `u = -K1 J†(x̂ - x_g(k)) - K2 q̇_k`, where `x̂` is the measured end effector
+//!    ([`Feedback::Measured`], the default) or the adapter's prediction
+//!    ([`Feedback::Predicted`]);
+//! 5. the joint-space double integrator `q̈ = u` advances by semi-implicit Euler:
+//!    `q̇ ← q̇ + u dt`, `q ← q + q̇ dt`.
+//!
+//! The target is `x_g(k) = r [cos(φ + ω k dt), sin(φ + ω k dt)]`, `r ~ U(0.3, 1.5)`,
+//! `φ ~ U(-π, π)`, turning counter-clockwise at `ω = target_speed_rad_s`; the arm starts at
+//! `q_0 ~ U(-π, π)²` at rest.
+
+use serde::{Deserialize, Serialize};
+use smcd_core::rng::Rng;
+use smcd_core::{Error, Result};
+
+use crate::oracle::ArmAdapter;
+use crate::two_link::{
+    LinkLengths, OBS_NOISE_STD_M, check_nonneg, pinv2, uniform_angle, wrap_angle,
+};
+
+/// Control time step. The paper does not give one; 0.05 s with the gains below settles a
+/// static target in about 2 s (DESIGN §6 calibrates against it).
+pub const DT_S: f64 = 0.05;
+/// Angular speed of the target on its circle (our choice, DESIGN §6's calibration value).
+pub const TARGET_SPEED_RAD_S: f64 = 0.5;
+/// Position gain `K1` (paper).
+pub const K1: f64 = 20.0;
+/// Velocity gain `K2` (paper).
+pub const K2: f64 = 5.0;
+/// Number of control steps, `k = 0..=100` (paper: `k ∈ (0, 100)`).
+pub const N_STEPS: usize = 101;
+
+/// Which end-effector position the control law compares with the target.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Feedback {
+    /// The measured end effector (the adapter only supplies the Jacobian). The default:
+    /// the arm observes its end effector every step anyway.
+    #[default]
+    Measured,
+    /// The adapter's prediction at the current joint angles (a purely model-based loop, in
+    /// which a wrong model also biases where the arm settles).
+    Predicted,
+}
+
+/// Settings of the control task.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ControlConfig {
+    /// Control steps per run (`k = 0 .. n_steps`).
+    pub n_steps: usize,
+    /// Time step.
+    pub dt_s: f64,
+    /// Angular speed of the target.
+    pub target_speed_rad_s: f64,
+    /// Smallest target circle radius.
+    pub radius_min_m: f64,
+    /// Largest target circle radius.
+    pub radius_max_m: f64,
+    /// Position gain.
+    pub k1: f64,
+    /// Velocity gain.
+    pub k2: f64,
+    /// The first link's (fixed) length. Default 1.0, the mean of the task distribution:
+    /// the paper varies only the second link, and a fixed `l1` keeps every run's arm
+    /// equally hard so that the spread over repetitions comes from starts and targets.
+    pub first_link_m: f64,
+    /// Mean of the telescoping second link.
+    pub l2_mean_m: f64,
+    /// Amplitude of the telescoping second link.
+    pub l2_amplitude_m: f64,
+    /// Half-period (in steps) of the telescoping: `l2 = mean + amp · sin(π k / half)`.
+    pub l2_half_period_steps: f64,
+    /// Standard deviation of the end-effector measurement noise.
+    pub obs_noise_std_m: f64,
+    /// Damping `λ` of the pseudo-inverse (see [`pinv2`]); 0 = exact Moore–Penrose with
+    /// numpy-style truncation of tiny singular values.
+    pub pinv_damping: f64,
+    /// Which position the control law uses.
+    pub feedback: Feedback,
+}
+
+impl Default for ControlConfig {
+    fn default() -> Self {
+        ControlConfig {
+            n_steps: N_STEPS,
+            dt_s: DT_S,
+            target_speed_rad_s: TARGET_SPEED_RAD_S,
+            radius_min_m: 0.3,
+            radius_max_m: 1.5,
+            k1: K1,
+            k2: K2,
+            first_link_m: 1.0,
+            l2_mean_m: 1.0,
+            l2_amplitude_m: 0.25,
+            l2_half_period_steps: 20.0,
+            obs_noise_std_m: OBS_NOISE_STD_M,
+            pinv_damping: 0.0,
+            feedback: Feedback::Measured,
+        }
+    }
+}
+
+impl ControlConfig {
+    /// The arm at step `k`.
+    pub fn links_at(&self, k: usize) -> LinkLengths {
+        let phase = std::f64::consts::PI * k as f64 / self.l2_half_period_steps;
+        LinkLengths::new(
+            self.first_link_m,
+            self.l2_mean_m + self.l2_amplitude_m * phase.sin(),
+        )
+    }
+
+    /// A static-arm, static-target variant: no telescoping, target speed 0.
+    pub fn static_target(mut self) -> Self {
+        self.target_speed_rad_s = 0.0;
+        self.l2_amplitude_m = 0.0;
+        self
+    }
+
+    pub(crate) fn validate(&self) -> Result<()> {
+        let finite = [
+            ("dt_s", self.dt_s),
+            ("target_speed_rad_s", self.target_speed_rad_s),
+            ("radius_min_m", self.radius_min_m),
+            ("radius_max_m", self.radius_max_m),
+            ("k1", self.k1),
+            ("k2", self.k2),
+            ("first_link_m", self.first_link_m),
+            ("l2_mean_m", self.l2_mean_m),
+            ("l2_amplitude_m", self.l2_amplitude_m),
+            ("l2_half_period_steps", self.l2_half_period_steps),
+        ];
+        for (name, v) in finite {
+            if !v.is_finite() {
+                return Err(Error::InvalidArgument {
+                    name,
+                    reason: format!("must be finite, got {v}"),
+                });
+            }
+        }
+        if self.dt_s <= 0.0 {
+            return Err(Error::InvalidArgument {
+                name: "dt_s",
+                reason: format!("must be > 0, got {}", self.dt_s),
+            });
+        }
+        if !(0.0 <= self.radius_min_m && self.radius_min_m <= self.radius_max_m) {
+            return Err(Error::InvalidArgument {
+                name: "radius_min_m",
+                reason: format!(
+                    "need 0 <= radius_min_m <= radius_max_m, got {} and {}",
+                    self.radius_min_m, self.radius_max_m
+                ),
+            });
+        }
+        if self.first_link_m <= 0.0 || self.l2_mean_m - self.l2_amplitude_m.abs() <= 0.0 {
+            return Err(Error::InvalidArgument {
+                name: "l2_mean_m",
+                reason: "link lengths must stay positive".into(),
+            });
+        }
+        if self.l2_half_period_steps == 0.0 {
+            return Err(Error::InvalidArgument {
+                name: "l2_half_period_steps",
+                reason: "must not be 0".into(),
+            });
+        }
+        check_nonneg("obs_noise_std_m", self.obs_noise_std_m)?;
+        check_nonneg("pinv_damping", self.pinv_damping)
+    }
+}
+
+/// The random part of one control run: where the arm starts and where the target is.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ControlStart {
+    /// Initial joint angles (the arm starts at rest).
+    pub joint_angles_rad: [f64; 2],
+    /// Radius of the target's circle.
+    pub radius_m: f64,
+    /// Target angle at `k = 0`.
+    pub start_angle_rad: f64,
+}
+
+impl ControlStart {
+    /// Draw `q_0 ~ U(-π, π)²`, `r ~ U(radius_min, radius_max)`, `φ ~ U(-π, π)`.
+    pub fn sample(config: &ControlConfig, rng: &mut Rng) -> Self {
+        let q1 = uniform_angle(rng);
+        let q2 = uniform_angle(rng);
+        let radius_m =
+            config.radius_min_m + (config.radius_max_m - config.radius_min_m) * rng.uniform();
+        let start_angle_rad = uniform_angle(rng);
+        ControlStart {
+            joint_angles_rad: [q1, q2],
+            radius_m,
+            start_angle_rad,
+        }
+    }
+
+    /// The target at step `k`.
+    pub fn target_at(&self, config: &ControlConfig, k: usize) -> [f64; 2] {
+        let a = self.start_angle_rad + config.target_speed_rad_s * config.dt_s * k as f64;
+        let (s, c) = a.sin_cos();
+        [self.radius_m * c, self.radius_m * s]
+    }
+}
+
+/// Everything one control run did, step by step (all vectors have `n_steps` entries).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ControlTrace {
+    /// The adapter's label.
+    pub method: String,
+    /// The run's start and target.
+    pub start: ControlStart,
+    /// `|x_k - x_g(k)|`, noise-free.
+    pub error_m: Vec<f64>,
+    /// Joint angles `q_k` (unwrapped, as integrated).
+    pub joint_angles_rad: Vec<[f64; 2]>,
+    /// Joint velocities `q̇_k`.
+    pub joint_velocities_rad_s: Vec<[f64; 2]>,
+    /// Target `x_g(k)`.
+    pub target_m: Vec<[f64; 2]>,
+    /// True end effector `x_k`.
+    pub end_effector_true_m: Vec<[f64; 2]>,
+    /// The adapter's prediction at `q_k` after observing step `k`.
+    pub end_effector_pred_m: Vec<[f64; 2]>,
+    /// The arm at step `k`.
+    pub link_lengths: Vec<LinkLengths>,
+    /// Control `u_k`.
+    pub control_rad_s2: Vec<[f64; 2]>,
+}
+
+impl ControlTrace {
+    fn with_capacity(method: String, start: ControlStart, n: usize) -> Self {
+        ControlTrace {
+            method,
+            start,
+            error_m: Vec::with_capacity(n),
+            joint_angles_rad: Vec::with_capacity(n),
+            joint_velocities_rad_s: Vec::with_capacity(n),
+            target_m: Vec::with_capacity(n),
+            end_effector_true_m: Vec::with_capacity(n),
+            end_effector_pred_m: Vec::with_capacity(n),
+            link_lengths: Vec::with_capacity(n),
+            control_rad_s2: Vec::with_capacity(n),
+        }
+    }
+}
+
+/// Run the control loop once with `adapter` (which should be fresh or reset), drawing the
+/// measurement noise from `noise_rng`.
+///
+/// Errors from the adapter are passed on. If the adapter's Jacobian is so wrong that the
+/// arm's state stops being finite, the run ends with [`Error::NonFinite`].
+pub fn run_control(
+    adapter: &mut dyn ArmAdapter,
+    config: &ControlConfig,
+    start: &ControlStart,
+    noise_rng: &mut Rng,
+) -> Result<ControlTrace> {
+    config.validate()?;
+    if adapter.n_in() != 2 || adapter.n_out() != 2 {
+        return Err(Error::ShapeMismatch {
+            what: "adapter widths (n_in, n_out)".into(),
+            expected: "(2, 2)".into(),
+            got: format!("({}, {})", adapter.n_in(), adapter.n_out()),
+        });
+    }
+    let mut trace = ControlTrace::with_capacity(adapter.name().to_string(), *start, config.n_steps);
+    let mut q = start.joint_angles_rad;
+    let mut qd = [0.0f64; 2];
+    let (mut pred, mut jac) = ([0.0f32; 2], [0.0f32; 4]);
+    for k in 0..config.n_steps {
+        let links = config.links_at(k);
+        adapter.set_link_lengths(links);
+        let x = links.end_effector(q);
+        let z = [
+            (x[0] + config.obs_noise_std_m * noise_rng.normal()) as f32,
+            (x[1] + config.obs_noise_std_m * noise_rng.normal()) as f32,
+        ];
+        let qw = [wrap_angle(q[0]) as f32, wrap_angle(q[1]) as f32];
+        adapter.observe(&qw, &z)?;
+        adapter.predict_into(&qw, &mut pred)?;
+        adapter.jacobian_into(&qw, &mut jac)?;
+        let goal = start.target_at(config, k);
+        let feedback = match config.feedback {
+            Feedback::Measured => [f64::from(z[0]), f64::from(z[1])],
+            Feedback::Predicted => [f64::from(pred[0]), f64::from(pred[1])],
+        };
+        let j = [
+            [f64::from(jac[0]), f64::from(jac[1])],
+            [f64::from(jac[2]), f64::from(jac[3])],
+        ];
+        let jp = pinv2(j, config.pinv_damping);
+        let e = [feedback[0] - goal[0], feedback[1] - goal[1]];
+        let u = [
+            -config.k1 * (jp[0][0] * e[0] + jp[0][1] * e[1]) - config.k2 * qd[0],
+            -config.k1 * (jp[1][0] * e[0] + jp[1][1] * e[1]) - config.k2 * qd[1],
+        ];
+        trace.error_m.push((x[0] - goal[0]).hypot(x[1] - goal[1]));
+        trace.joint_angles_rad.push(q);
+        trace.joint_velocities_rad_s.push(qd);
+        trace.target_m.push(goal);
+        trace.end_effector_true_m.push(x);
+        trace
+            .end_effector_pred_m
+            .push([f64::from(pred[0]), f64::from(pred[1])]);
+        trace.link_lengths.push(links);
+        trace.control_rad_s2.push(u);
+        for i in 0..2 {
+            qd[i] += u[i] * config.dt_s;
+            q[i] += qd[i] * config.dt_s;
+        }
+        if let Some(index) = q.iter().chain(&qd).position(|v| !v.is_finite()) {
+            return Err(Error::NonFinite {
+                what: "arm state (q, q̇) after a control step",
+                index,
+                value: [q[0], q[1], qd[0], qd[1]][index],
+            });
+        }
+    }
+    Ok(trace)
+}

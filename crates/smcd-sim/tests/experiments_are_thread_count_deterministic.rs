@@ -1,0 +1,120 @@
+//! lookahead_grid and control_experiment give bit-identical results on rayon pools of 1
+//! and 2 threads, for every standard method (SMCD, GD, None, Oracle, Oracle+PF).
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use smcd_core::{Activation, FilterConfig, GdConfig, MaskSpec, MultiTaskConfig, train};
+use smcd_sim::experiments::{
+    ControlExperimentConfig, LookaheadConfig, control_experiment, control_methods, lookahead_grid,
+    lookahead_methods,
+};
+use smcd_sim::{BabblingConfig, ControlConfig, OraclePfConfig, babbling_dataset};
+
+fn models() -> (Arc<smcd_core::MaskedMlp>, Arc<smcd_core::MaskedMlp>) {
+    let data = babbling_dataset(&BabblingConfig {
+        n_tasks: 6,
+        episodes_per_task: 5,
+        ..Default::default()
+    })
+    .unwrap();
+    let mut m = train::init_mlp(&[2, 48, 48, 2], Activation::Relu, 0.5, MaskSpec::Last, 1).unwrap();
+    let cfg = MultiTaskConfig {
+        epochs: 2,
+        lr: 1e-3,
+        ..Default::default()
+    };
+    train::train_multitask(&mut m, &data, &cfg, &mut |_| {}).unwrap();
+    let r = train::init_mlp(&[2, 48, 48, 2], Activation::Relu, 0.5, MaskSpec::Last, 2).unwrap();
+    (Arc::new(m), Arc::new(r))
+}
+
+/// Both results as JSON (serde_json writes f64 round-trip exactly) and the progress count.
+fn run(threads: usize) -> (String, String, usize) {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap();
+    pool.install(|| {
+        let (m, r) = models();
+        // More particles than the filter's chunk, so the filter itself splits work too.
+        let filter = FilterConfig {
+            n_particles: 300,
+            seed: 3,
+            ..Default::default()
+        };
+        let gd = GdConfig::default();
+        let calls = AtomicUsize::new(0);
+        let progress = |_: usize, _: usize| {
+            calls.fetch_add(1, Ordering::Relaxed);
+        };
+        let look = lookahead_grid(
+            &lookahead_methods(&m, &r, &filter, &gd),
+            &LookaheadConfig {
+                n_tasks: 5,
+                burn_in_steps: vec![0, 3, 8],
+                lookahead_steps: vec![1, 4],
+                seed: 4,
+                ..Default::default()
+            },
+            &progress,
+        )
+        .unwrap();
+        let control = control_experiment(
+            &control_methods(&m, &r, &filter, &gd, &OraclePfConfig::default()),
+            &ControlExperimentConfig {
+                control: ControlConfig {
+                    n_steps: 25,
+                    ..Default::default()
+                },
+                repetitions: 4,
+                seed: 5,
+                record_trace: true,
+            },
+            &progress,
+        )
+        .unwrap();
+        assert!(
+            look.cells
+                .iter()
+                .all(|c| c.mse.is_finite() && c.mse_std.is_finite())
+        );
+        assert!(
+            control
+                .methods
+                .iter()
+                .all(|m| m.mean_error_m.iter().all(|v| v.is_finite()))
+        );
+        (
+            serde_json::to_string(&look).unwrap(),
+            serde_json::to_string(&control).unwrap(),
+            calls.load(Ordering::Relaxed),
+        )
+    })
+}
+
+#[test]
+fn bit_identical_on_1_and_2_threads() {
+    let (look1, ctl1, calls1) = run(1);
+    let (look2, ctl2, calls2) = run(2);
+    assert_eq!(calls1, 6 * 5 + 8 * 4, "one progress call per unit");
+    assert_eq!(calls1, calls2);
+    assert_eq!(
+        look1, look2,
+        "lookahead_grid differs between 1 and 2 threads"
+    );
+    assert_eq!(
+        ctl1, ctl2,
+        "control_experiment differs between 1 and 2 threads"
+    );
+    // And the methods really differ from one another (the comparison is not vacuous).
+    let v: serde_json::Value = serde_json::from_str(&ctl1).unwrap();
+    let means: Vec<&serde_json::Value> = v["methods"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|m| &m["mean_error_m"])
+        .collect();
+    assert_ne!(means[0], means[4], "Oracle vs M+SMCD");
+    assert_ne!(means[2], means[4], "M+None vs M+SMCD");
+}

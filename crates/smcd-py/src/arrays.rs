@@ -1,0 +1,130 @@
+//! numpy in and out: inputs are copied once into owned `Vec<f32>` (converting other
+//! float or integer dtypes), so the GIL can be released while Rust works on them; outputs
+//! are float32 (float64 for weights, bool for masks) arrays that own their Rust buffer.
+
+use numpy::ndarray::{ArrayD, IxDyn};
+use numpy::prelude::*;
+use numpy::{Element, PyArrayDyn, PyUntypedArray};
+use pyo3::prelude::*;
+use pyo3::sync::PyOnceLock;
+
+use crate::errors::{Kind, err};
+
+/// An input array copied out of Python: row-major data and its shape.
+#[derive(Debug, Clone)]
+pub(crate) struct Input {
+    pub data: Vec<f32>,
+    pub shape: Vec<usize>,
+}
+
+/// Which dtypes an input accepts besides float32.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Accept {
+    /// Floats and integers (inputs, observations, weights).
+    Numbers,
+    /// Floats, integers and bools (masks).
+    NumbersAndBools,
+}
+
+static NUMPY: PyOnceLock<Py<PyModule>> = PyOnceLock::new();
+
+fn numpy(py: Python<'_>) -> PyResult<&Bound<'_, PyModule>> {
+    Ok(NUMPY
+        .get_or_try_init(py, || py.import("numpy").map(Bound::unbind))?
+        .bind(py))
+}
+
+/// Format a shape the way numpy prints it: `(3,)`, `(2, 4)`.
+pub(crate) fn fmt_shape(shape: &[usize]) -> String {
+    match shape {
+        [n] => format!("({n},)"),
+        _ => {
+            let parts: Vec<String> = shape.iter().map(usize::to_string).collect();
+            format!("({})", parts.join(", "))
+        }
+    }
+}
+
+fn copy_out<T: Element + Copy>(arr: &Bound<'_, PyArrayDyn<T>>) -> PyResult<(Vec<T>, Vec<usize>)> {
+    let ro = arr.try_readonly()?;
+    let shape = ro.shape().to_vec();
+    // `as_slice` also accepts Fortran order, whose memory order is not row-major.
+    let data = match ro.as_slice() {
+        Ok(s) if arr.is_c_contiguous() => s.to_vec(),
+        // Fortran order, or a strided view: walk it in logical (row-major) order.
+        _ => ro.as_array().iter().copied().collect(),
+    };
+    Ok((data, shape))
+}
+
+/// Copy `obj` (a numpy array or anything `numpy.asarray` takes) as float32.
+pub(crate) fn input(obj: &Bound<'_, PyAny>, what: &str, accept: Accept) -> PyResult<Input> {
+    if let Ok(arr) = obj.cast::<PyArrayDyn<f32>>() {
+        let (data, shape) = copy_out(arr)?;
+        return Ok(Input { data, shape });
+    }
+    let py = obj.py();
+    let np = numpy(py)?;
+    let arr = match obj.cast::<PyUntypedArray>() {
+        Ok(a) => a.clone(),
+        Err(_) => np
+            .call_method1("asarray", (obj,))?
+            .cast_into::<PyUntypedArray>()?,
+    };
+    let dtype = arr.dtype();
+    let ok = match dtype.kind() {
+        b'f' | b'i' | b'u' => true,
+        b'b' => accept == Accept::NumbersAndBools,
+        _ => false,
+    };
+    if !ok {
+        let allowed = match accept {
+            Accept::Numbers => "a float or integer array",
+            Accept::NumbersAndBools => "a float, integer or bool array",
+        };
+        return Err(err(
+            Kind::Dtype,
+            format!("{what}: expected {allowed} (float32 is used as is), got dtype {dtype}"),
+        ));
+    }
+    let converted = arr.call_method1("astype", (np.getattr("float32")?,))?;
+    let (data, shape) = copy_out(converted.cast::<PyArrayDyn<f32>>()?)?;
+    Ok(Input { data, shape })
+}
+
+/// A shape error naming what was expected and what was given.
+pub(crate) fn shape_error(what: &str, expected: &str, got: &[usize]) -> PyErr {
+    err(
+        Kind::Shape,
+        format!("{what}: expected shape {expected}, got {}", fmt_shape(got)),
+    )
+}
+
+/// An input of shape `(n,)` or `(B, n)`: returns the batch size and whether it was 2-D.
+pub(crate) fn vector_or_batch(x: &Input, what: &str, n: usize) -> PyResult<(usize, bool)> {
+    match x.shape[..] {
+        [m] if m == n => Ok((1, false)),
+        [b, m] if m == n => Ok((b, true)),
+        _ => Err(shape_error(what, &format!("({n},) or (B, {n})"), &x.shape)),
+    }
+}
+
+/// An input of exactly `shape`.
+pub(crate) fn exact(x: &Input, what: &str, shape: &[usize]) -> PyResult<()> {
+    if x.shape == shape {
+        Ok(())
+    } else {
+        Err(shape_error(what, &fmt_shape(shape), &x.shape))
+    }
+}
+
+/// A new array of `shape` owning `data`.
+pub(crate) fn output<'py, T: Element>(
+    py: Python<'py>,
+    data: Vec<T>,
+    shape: &[usize],
+) -> Bound<'py, PyArrayDyn<T>> {
+    ArrayD::from_shape_vec(IxDyn(shape), data)
+        .expect("output length matches its shape")
+        .into_pyarray(py)
+}

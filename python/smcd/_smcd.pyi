@@ -1,0 +1,171 @@
+"""Type stubs of the compiled module ``smcd._smcd`` (checked by ``mypy.stubtest``)."""
+
+import os
+from collections.abc import Sequence
+from typing import Any, ClassVar, Literal, final
+
+import numpy as np
+import numpy.typing as npt
+
+__version__: str
+__all__ = [
+    "DegenerateWeightsError",
+    "DtypeError",
+    "InvalidParameterError",
+    "MaskedMlp",
+    "NonFiniteError",
+    "ShapeError",
+    "SmcdError",
+    "SmcdFilter",
+    "StepReport",
+    "WeightsFileError",
+    "__version__",
+]
+
+_ArrayLike = npt.ArrayLike
+_F32 = npt.NDArray[np.float32]
+_F64 = npt.NDArray[np.float64]
+_MaskLayers = Literal["last", "all"] | Sequence[int]
+_Activation = Literal["relu", "tanh", "elu"]
+
+class SmcdError(Exception):
+    """Base class of every error smcd raises (except OSError for files)."""
+
+class ShapeError(SmcdError, ValueError):
+    """An array or sequence has the wrong shape or length."""
+
+class NonFiniteError(SmcdError, ValueError):
+    """An input contains NaN or infinity."""
+
+class InvalidParameterError(SmcdError, ValueError):
+    """A setting is out of range or a layout is not valid for the network."""
+
+class DtypeError(SmcdError, TypeError):
+    """An array has a dtype smcd cannot convert to float32."""
+
+class WeightsFileError(SmcdError):
+    """A weights file is corrupt, incomplete or not an smcd-mlp/1 model."""
+
+class DegenerateWeightsError(SmcdError):
+    """Every particle produced a non-finite likelihood; the step was not applied."""
+
+@final
+class MaskedMlp:
+    """A dense network whose hidden activations can carry dropout masks."""
+
+    __hash__: ClassVar[None]  # type: ignore[assignment]
+    def __new__(
+        cls,
+        weights: Sequence[_ArrayLike],
+        biases: Sequence[_ArrayLike],
+        *,
+        dropout: float,
+        mask_layers: _MaskLayers,
+        activation: _Activation = "relu",
+    ) -> MaskedMlp: ...
+    @staticmethod
+    def load(path: str | os.PathLike[str]) -> MaskedMlp: ...
+    def save(self, path: str | os.PathLike[str]) -> None: ...
+    def to_bytes(self) -> bytes: ...
+    @staticmethod
+    def from_bytes(data: bytes) -> MaskedMlp: ...
+    @classmethod
+    def from_torch(
+        cls,
+        obj: Any,
+        *,
+        mask_layers: _MaskLayers | None = None,
+        dropout: float | None = None,
+        activation: _Activation | None = None,
+    ) -> MaskedMlp: ...
+    def forward(self, x: _ArrayLike, mask: _ArrayLike | None = None) -> _F32: ...
+    def jacobian(self, x: _ArrayLike, mask: _ArrayLike | None = None) -> _F32: ...
+    @property
+    def mask_dim(self) -> int: ...
+    @property
+    def n_in(self) -> int: ...
+    @property
+    def n_out(self) -> int: ...
+    @property
+    def layer_sizes(self) -> list[int]: ...
+    @property
+    def dropout(self) -> float: ...
+    @property
+    def mask_layers(self) -> list[int]: ...
+    @property
+    def activation(self) -> str: ...
+    @property
+    def weights(self) -> list[_F32]: ...
+    @property
+    def biases(self) -> list[_F32]: ...
+    def __eq__(self, value: object, /) -> bool: ...
+    def __reduce__(self) -> tuple[Any, ...]: ...
+
+@final
+class StepReport:
+    """What one ``SmcdFilter.step`` did."""
+
+    @property
+    def ess(self) -> float: ...
+    @property
+    def log_evidence_increment(self) -> float: ...
+    @property
+    def max_log_likelihood(self) -> float: ...
+    @property
+    def resampled(self) -> bool: ...
+
+@final
+class SmcdFilter:
+    """A bootstrap particle filter over the dropout masks of a ``MaskedMlp``."""
+
+    def __new__(
+        cls,
+        model: MaskedMlp,
+        *,
+        n_particles: int = 100,
+        flip_prob: float = 0.01,
+        sigma_obs: float | Sequence[float] = 0.05,
+        seed: int = 0,
+        resampling: Literal["systematic", "stratified", "multinomial", "residual"] = "systematic",
+        ess_threshold: float = 1.0,
+        init: Literal["prior", "all_ones"] = "prior",
+    ) -> SmcdFilter: ...
+    def step(self, x: _ArrayLike, z: _ArrayLike) -> StepReport: ...
+    def run(self, xs: _ArrayLike, zs: _ArrayLike) -> _F64: ...
+    def predict(self, x: _ArrayLike, mode: Literal["mmse", "binarized", "mixture"] = "mmse") -> _F32: ...
+    def predict_particles(self, x: _ArrayLike) -> _F32: ...
+    def jacobian(self, x: _ArrayLike) -> _F32: ...
+    def mmse_mask(self) -> _F32: ...
+    @property
+    def masks(self) -> npt.NDArray[np.bool_]: ...
+    def set_masks(self, masks: _ArrayLike) -> None: ...
+    @property
+    def weights(self) -> _F64: ...
+    @property
+    def log_weights(self) -> _F64: ...
+    @property
+    def ess(self) -> float: ...
+    @property
+    def log_evidence(self) -> float: ...
+    @property
+    def n_particles(self) -> int: ...
+    @property
+    def mask_dim(self) -> int: ...
+    @property
+    def steps(self) -> int: ...
+    @property
+    def model(self) -> MaskedMlp: ...
+    @property
+    def flip_prob(self) -> float: ...
+    @flip_prob.setter
+    def flip_prob(self, value: float) -> None: ...
+    @property
+    def sigma_obs(self) -> float | list[float]: ...
+    @sigma_obs.setter
+    def sigma_obs(self, value: float | Sequence[float]) -> None: ...
+    @property
+    def resampling(self) -> str: ...
+    @property
+    def ess_threshold(self) -> float: ...
+    @property
+    def seed(self) -> int: ...

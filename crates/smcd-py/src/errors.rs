@@ -218,3 +218,126 @@ impl<T> CoreResultExt<T> for smcd_core::Result<T> {
         self.map_err(|e| map_error(e, Origin::Call))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use std::path::PathBuf;
+
+    use pyo3::exceptions::{PyFileNotFoundError, PyTypeError, PyValueError};
+    use pyo3::types::PyTypeMethods;
+
+    use super::*;
+
+    fn class_name(py: Python<'_>, e: &PyErr) -> String {
+        e.get_type(py).name().unwrap().to_string()
+    }
+
+    #[test]
+    fn every_core_error_maps_to_its_class() {
+        Python::initialize();
+        Python::attach(|py| {
+            let shape = || Error::ShapeMismatch {
+                what: "x".into(),
+                expected: "2".into(),
+                got: "3".into(),
+            };
+            let corrupt = smcd_core::MaskedMlp::from_safetensors_bytes(b"garbage").unwrap_err();
+            assert!(matches!(corrupt, Error::Safetensors(_)));
+            let cases: Vec<(Error, &str)> = vec![
+                (shape(), "ShapeError"),
+                (
+                    Error::NonFinite {
+                        what: "observation",
+                        index: 1,
+                        value: f64::NAN,
+                    },
+                    "NonFiniteError",
+                ),
+                (Error::InvalidSigma { value: 0.0 }, "InvalidParameterError"),
+                (
+                    Error::InvalidFlipProb { value: 2.0 },
+                    "InvalidParameterError",
+                ),
+                (
+                    Error::InvalidEssThreshold { value: 2.0 },
+                    "InvalidParameterError",
+                ),
+                (Error::ZeroParticles, "InvalidParameterError"),
+                (
+                    Error::InvalidDropout { value: 1.0 },
+                    "InvalidParameterError",
+                ),
+                (
+                    Error::MaskOutOfRange {
+                        index: 0,
+                        value: 2.0,
+                    },
+                    "InvalidParameterError",
+                ),
+                (
+                    Error::InvalidMaskLayout { reason: "r".into() },
+                    "InvalidParameterError",
+                ),
+                (Error::NoLayers, "InvalidParameterError"),
+                (Error::EmptyMaskLayout, "InvalidParameterError"),
+                (
+                    Error::InvalidArgument {
+                        name: "mask",
+                        reason: "r".into(),
+                    },
+                    "InvalidParameterError",
+                ),
+                (Error::AllLikelihoodsNonFinite, "DegenerateWeightsError"),
+                (
+                    Error::MissingTensor { name: "t".into() },
+                    "WeightsFileError",
+                ),
+                (
+                    Error::UnexpectedTensor { name: "t".into() },
+                    "WeightsFileError",
+                ),
+                (
+                    Error::WrongDtype {
+                        name: "t".into(),
+                        dtype: "F64".into(),
+                    },
+                    "WeightsFileError",
+                ),
+                (
+                    Error::BadMetadata {
+                        key: "k".into(),
+                        reason: "r".into(),
+                    },
+                    "WeightsFileError",
+                ),
+                (corrupt, "WeightsFileError"),
+            ];
+            let smcd = class(py, Kind::Smcd).unwrap();
+            for (error, name) in cases {
+                let text = error.to_string();
+                let e = map_error(error, Origin::Call);
+                assert_eq!(class_name(py, &e), name);
+                assert!(e.get_type(py).is_subclass(&smcd).unwrap());
+                assert_eq!(e.value(py).to_string(), text);
+            }
+            // Value errors are ValueErrors, dtype errors TypeErrors.
+            assert!(map_error(shape(), Origin::Call).is_instance_of::<PyValueError>(py));
+            assert!(err(Kind::Dtype, "d").is_instance_of::<PyTypeError>(py));
+            // In a weights file every content error is a WeightsFileError naming the file.
+            let path = PathBuf::from("model.safetensors");
+            let e = map_error(shape(), Origin::WeightsFile(Some(&path)));
+            assert_eq!(class_name(py, &e), "WeightsFileError");
+            assert!(e.value(py).to_string().starts_with("model.safetensors: "));
+            // I/O errors are OSError subclasses with errno and filename.
+            let io = Error::Io {
+                path: path.clone(),
+                source: std::io::Error::from_raw_os_error(2),
+            };
+            let e = map_error(io, Origin::WeightsFile(Some(&path)));
+            // (Python's OSError(errno, …) constructor picks the subclass.)
+            assert!(e.value(py).is_instance_of::<PyFileNotFoundError>());
+            let filename = e.value(py).getattr("filename").unwrap();
+            assert_eq!(filename.extract::<String>().unwrap(), "model.safetensors");
+        });
+    }
+}

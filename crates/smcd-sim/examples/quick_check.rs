@@ -9,7 +9,8 @@
 //!
 //! Keys (defaults in brackets): `width` [256], `tasks` [200], `episodes` [50], `steps` [10],
 //! `epochs` [20], `lr` [1e-3], `reptile-epochs` [20], `particles` [200], `flip` [0.01],
-//! `sigma` [0.05], `heldout` [100], `reps` [200], `seed` [0], `feedback` [measured].
+//! `sigma` [0.05], `heldout` [100], `reps` [200], `seed` [0], `feedback` [measured],
+//! `first-link` [1.0] (the control arm's fixed first link).
 
 use std::collections::HashMap;
 use std::sync::Arc;
@@ -139,6 +140,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         ..Default::default()
     };
     ctl.control.feedback = feedback;
+    ctl.control.first_link_m = get("first-link", "1.0").parse()?;
     let methods = experiments::control_methods(&m, &r, &filter, &gd, &pf);
     let t = Instant::now();
     let control = experiments::control_experiment(&methods, &ctl, &experiments::no_progress)?;

@@ -1,10 +1,23 @@
-//! Command-line types (clap).
+//! Command-line types (clap). Every subcommand's options live here; the modules named after
+//! the subcommands run them.
+
+use std::path::PathBuf;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
+use serde::{Deserialize, Serialize};
 
 /// smcd: adapt dropout networks online with Sequential Monte Carlo Dropout.
+///
+/// Start with `smcd run`: it generates data, trains small multi-task (M) and Reptile (R)
+/// models of the two-link arm, runs the look-ahead and control experiments of the paper's
+/// appendix A, and writes JSON results, an MCAP log and plots into `smcd-run/`.
 #[derive(Debug, Parser)]
-#[command(name = "smcd", version, about, propagate_version = true)]
+#[command(
+    name = "smcd",
+    version,
+    propagate_version = true,
+    arg_required_else_help = true
+)]
 pub struct Cli {
     /// What to run.
     #[command(subcommand)]
@@ -14,6 +27,18 @@ pub struct Cli {
 /// Subcommands.
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// The whole pipeline on embedded defaults: data, M and R models (cached), look-ahead
+    /// grid, control experiment, MCAP log, plots and a summary table.
+    Run(RunArgs),
+    /// Train a dropout MLP on motor-babbling data of the two-link arm.
+    Train(TrainArgs),
+    /// The look-ahead grid (burn-in × look-ahead steps) on held-out arms for M+S, M+N, M+G,
+    /// R+S, R+N, R+G.
+    Predict(PredictArgs),
+    /// Adaptive control of the two-link arm with a telescoping link (appendix A.4).
+    Control(ControlArgs),
+    /// Figures (SVG and PNG) from the JSON results of `predict`, `control` or `run`.
+    Plot(PlotArgs),
     /// Time one filter step on the peer workload (in=2, d, d, out=2; ReLU; dropout 0.5).
     Bench(BenchArgs),
 }
@@ -24,6 +49,16 @@ pub enum Masked {
     /// Both hidden layers (mask dimension 2d).
     All,
     /// The last hidden layer only (mask dimension d).
+    Last,
+}
+
+/// Which hidden layers of a trained network carry dropout (and SMCD masks).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum MaskLayers {
+    /// Every hidden layer.
+    All,
+    /// The last hidden layer only (DESIGN §2's default).
     Last,
 }
 
@@ -61,4 +96,331 @@ pub struct BenchArgs {
     /// Print one JSON object instead of a table.
     #[arg(long)]
     pub json: bool,
+}
+
+/// The task a model is trained for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Task {
+    /// The planar two-link arm (forward kinematics q → end effector).
+    TwoLink,
+}
+
+/// How a model is trained.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TrainMethod {
+    /// Pool every task and train with minibatch Adam (the paper's M models).
+    Multitask,
+    /// First-order meta-learning (the paper's R baseline).
+    Reptile,
+}
+
+/// Options shared by every command that does real work.
+#[derive(Debug, Clone, Args)]
+pub struct CommonArgs {
+    /// Seed of every random draw (data, initial weights, tasks, filters).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Worker threads (default: every core). Results do not depend on it.
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// No progress bars or notes on stderr (errors are still printed).
+    #[arg(long, short)]
+    pub quiet: bool,
+}
+
+/// The network and its training. The defaults are those of `smcd run`'s models (scaled down
+/// from DESIGN §6's 1000 tasks × 150 episodes and the paper's 100 epochs at lr 1e-4, so that
+/// training takes seconds), and `smcd train` with the same seed gives the same model.
+#[derive(Debug, Clone, Args)]
+pub struct TrainOptions {
+    /// Hidden width of every hidden layer.
+    #[arg(long, default_value_t = 256)]
+    pub hidden: usize,
+    /// Number of hidden layers (the paper's 3-layer network has 2).
+    #[arg(long, default_value_t = 2)]
+    pub depth: usize,
+    /// Dropout rate p during training (and the mask prior of SMCD).
+    #[arg(long, default_value_t = 0.5)]
+    pub dropout: f32,
+    /// Which hidden layers carry dropout (and SMCD masks).
+    #[arg(long, value_enum, default_value_t = MaskLayers::Last)]
+    pub masked: MaskLayers,
+    /// Training epochs (passes over the data; Reptile: visits of every task).
+    #[arg(long, default_value_t = 20)]
+    pub epochs: usize,
+    /// Minibatch size.
+    #[arg(long, default_value_t = 64)]
+    pub batch_size: usize,
+    /// Learning rate: Adam for multitask, the inner SGD rate for Reptile (its paper value is
+    /// 0.02; default here 1e-3 for multitask, 0.02 for Reptile).
+    #[arg(long)]
+    pub lr: Option<f32>,
+    /// Reptile: outer step size at the start (annealed linearly to 0).
+    #[arg(long, default_value_t = 0.1)]
+    pub outer_lr: f32,
+    /// Reptile: inner epochs over a task's data.
+    #[arg(long, default_value_t = 1)]
+    pub inner_epochs: usize,
+    /// Training tasks (arms with link lengths ~ N(1, 0.3²) clipped to [0.3, 1.7]).
+    #[arg(long, default_value_t = 200)]
+    pub tasks: usize,
+    /// Motor-babbling episodes per task.
+    #[arg(long, default_value_t = 50)]
+    pub episodes: usize,
+    /// Steps per episode.
+    #[arg(long, default_value_t = 10)]
+    pub episode_steps: usize,
+}
+
+/// `smcd train` options.
+#[derive(Debug, Args)]
+pub struct TrainArgs {
+    /// The task.
+    #[arg(long, value_enum, default_value_t = Task::TwoLink)]
+    pub task: Task,
+    /// Multi-task training or Reptile.
+    #[arg(long, value_enum)]
+    pub method: TrainMethod,
+    /// Where to write the weights (safetensors); a `.json` sidecar with the training
+    /// configuration and losses is written next to it.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Network and training settings.
+    #[command(flatten)]
+    pub train: TrainOptions,
+    /// Seed, threads, quiet.
+    #[command(flatten)]
+    pub common: CommonArgs,
+    /// Print one JSON object instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The two models the experiments compare (either may be left out).
+#[derive(Debug, Clone, Args)]
+pub struct ModelArgs {
+    /// Weights of the multi-task model (methods M+…).
+    #[arg(long, short = 'm', value_name = "SAFETENSORS")]
+    pub multitask: Option<PathBuf>,
+    /// Weights of the Reptile model (methods R+…).
+    #[arg(long, short = 'r', value_name = "SAFETENSORS")]
+    pub reptile: Option<PathBuf>,
+}
+
+/// Resampling scheme of the SMCD filter.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum ResamplingArg {
+    /// Systematic resampling (the default).
+    Systematic,
+    /// Stratified resampling.
+    Stratified,
+    /// Multinomial resampling.
+    Multinomial,
+    /// Residual resampling.
+    Residual,
+}
+
+/// What the SMCD filter predicts with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum PredictModeArg {
+    /// The network under the MMSE (weighted mean) mask.
+    Mmse,
+    /// The network under the MMSE mask rounded to {0, 1}.
+    Binarized,
+    /// The weighted mean of every particle's prediction.
+    Mixture,
+}
+
+/// SMCD filter settings.
+#[derive(Debug, Clone, Args)]
+pub struct FilterArgs {
+    /// Particles N.
+    #[arg(long, default_value_t = 200)]
+    pub particles: usize,
+    /// Bit-flip probability q per transition.
+    #[arg(long, default_value_t = 0.01)]
+    pub flip_prob: f64,
+    /// Observation noise σ of the likelihood.
+    #[arg(long, default_value_t = 0.05)]
+    pub sigma_obs: f64,
+    /// Resampling scheme.
+    #[arg(long, value_enum, default_value_t = ResamplingArg::Systematic)]
+    pub resampling: ResamplingArg,
+    /// Resample when ESS < threshold · N (1: every step).
+    #[arg(long, default_value_t = 1.0)]
+    pub ess_threshold: f64,
+    /// Which prediction SMCD uses.
+    #[arg(long, value_enum, default_value_t = PredictModeArg::Mmse)]
+    pub predict_mode: PredictModeArg,
+}
+
+/// SGD or Adam for online gradient descent.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum OptimizerArg {
+    /// Plain SGD.
+    Sgd,
+    /// Adam.
+    Adam,
+}
+
+/// Which layers online gradient descent updates.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum GdLayersArg {
+    /// Every layer.
+    All,
+    /// The output layer only.
+    Last,
+}
+
+/// Online gradient descent settings (methods …+G / …+GD).
+#[derive(Debug, Clone, Args)]
+pub struct GdArgs {
+    /// Learning rate η.
+    #[arg(long, default_value_t = 1e-3)]
+    pub gd_lr: f32,
+    /// Gradient steps after each observation (K).
+    #[arg(long, default_value_t = 1)]
+    pub gd_steps: usize,
+    /// Sliding window of the last W observations.
+    #[arg(long, default_value_t = 16)]
+    pub gd_window: usize,
+    /// Optimiser.
+    #[arg(long, value_enum, default_value_t = OptimizerArg::Adam)]
+    pub gd_optimizer: OptimizerArg,
+    /// Layers it updates.
+    #[arg(long, value_enum, default_value_t = GdLayersArg::All)]
+    pub gd_layers: GdLayersArg,
+}
+
+/// `smcd predict` options.
+#[derive(Debug, Args)]
+pub struct PredictArgs {
+    /// The models.
+    #[command(flatten)]
+    pub models: ModelArgs,
+    /// Held-out arms (tasks).
+    #[arg(long, default_value_t = 100)]
+    pub tasks: usize,
+    /// Burn-in steps BS (comma-separated).
+    #[arg(long, value_delimiter = ',', default_value = "0,5,10,20")]
+    pub burn_in: Vec<usize>,
+    /// Look-ahead steps LS (comma-separated, each >= 1).
+    #[arg(long, value_delimiter = ',', default_value = "1,5,10,20")]
+    pub lookahead: Vec<usize>,
+    /// SMCD settings.
+    #[command(flatten)]
+    pub filter: FilterArgs,
+    /// Gradient-descent settings.
+    #[command(flatten)]
+    pub gd: GdArgs,
+    /// Seed, threads, quiet.
+    #[command(flatten)]
+    pub common: CommonArgs,
+    /// Also write an MCAP log (the grid's cells and the configuration).
+    #[arg(long, value_name = "MCAP")]
+    pub log: Option<PathBuf>,
+    /// Print one JSON object instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Which position the control law compares with the target.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum FeedbackArg {
+    /// The measured end effector (the model only supplies the Jacobian).
+    Measured,
+    /// The model's prediction (a purely model-based loop).
+    Predicted,
+}
+
+/// `smcd control` options.
+#[derive(Debug, Args)]
+pub struct ControlArgs {
+    /// The models.
+    #[command(flatten)]
+    pub models: ModelArgs,
+    /// Repetitions (random starts and targets, shared by every method).
+    #[arg(long, default_value_t = 1000)]
+    pub repetitions: usize,
+    /// Control steps k = 0 .. steps (paper: 0..100).
+    #[arg(long, default_value_t = smcd_sim::control::N_STEPS)]
+    pub steps: usize,
+    /// Which position the control law compares with the target.
+    #[arg(long, value_enum, default_value_t = FeedbackArg::Measured)]
+    pub feedback: FeedbackArg,
+    /// Particles of the Oracle+PF filter over link lengths.
+    #[arg(long, default_value_t = 200)]
+    pub pf_particles: usize,
+    /// Random-walk standard deviation of Oracle+PF's link lengths per step (m).
+    #[arg(long, default_value_t = 0.02)]
+    pub pf_walk_std: f64,
+    /// SMCD settings.
+    #[command(flatten)]
+    pub filter: FilterArgs,
+    /// Gradient-descent settings.
+    #[command(flatten)]
+    pub gd: GdArgs,
+    /// Seed, threads, quiet.
+    #[command(flatten)]
+    pub common: CommonArgs,
+    /// Also write an MCAP log of repetition 0 of every method (arm, target, end effector,
+    /// filter state, a 3D scene).
+    #[arg(long, value_name = "MCAP")]
+    pub log: Option<PathBuf>,
+    /// Print one JSON object instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Image formats of `smcd plot`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum ImageFormat {
+    /// Scalable vector graphics.
+    Svg,
+    /// A 1600×1000 (or so) bitmap.
+    Png,
+}
+
+/// `smcd plot` options.
+#[derive(Debug, Args)]
+pub struct PlotArgs {
+    /// JSON results of `smcd predict --json` / `smcd control --json`, or a folder written by
+    /// `smcd run` (its predict.json and control.json are used).
+    #[arg(required = true)]
+    pub inputs: Vec<PathBuf>,
+    /// Output folder (default: the folder of each input).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Image formats (comma-separated).
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "svg,png")]
+    pub format: Vec<ImageFormat>,
+    /// No notes on stderr.
+    #[arg(long, short)]
+    pub quiet: bool,
+}
+
+/// `smcd run` options.
+#[derive(Debug, Args)]
+pub struct RunArgs {
+    /// Output folder (created if needed; trained models are cached here).
+    #[arg(long, default_value = "smcd-run")]
+    pub out: PathBuf,
+    /// A seconds-long configuration (small models, few tasks and repetitions) for tests and
+    /// smoke checks.
+    #[arg(long)]
+    pub tiny: bool,
+    /// Override the number of control repetitions.
+    #[arg(long)]
+    pub repetitions: Option<usize>,
+    /// Override the number of held-out look-ahead tasks.
+    #[arg(long)]
+    pub tasks: Option<usize>,
+    /// Retrain the models even if the cached ones match the configuration.
+    #[arg(long)]
+    pub retrain: bool,
+    /// Seed, threads, quiet.
+    #[command(flatten)]
+    pub common: CommonArgs,
 }

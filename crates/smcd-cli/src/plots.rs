@@ -1,0 +1,517 @@
+//! Figures with plotters, as SVG and PNG.
+//!
+//! - control (the shape of the appendix's Fig. 4): mean end-effector error against time
+//!   with ±1σ shaded bands, one line per method; a linear and a log-scale panel.
+//! - look-ahead (the layout of Fig. 10): one panel per burn-in length, MSE against
+//!   look-ahead steps, one line per method, methods ordered by performance.
+//!
+//! Colour says the adaptation (SMCD blue, none orange, gradient descent green, oracles
+//! black/grey), the line style the model (multi-task solid, Reptile dashed). Text is drawn
+//! with an embedded DejaVu Sans (plotters' `ab_glyph`), so PNGs have text on machines
+//! without system fonts.
+
+use std::path::{Path, PathBuf};
+use std::sync::Once;
+
+use anyhow::{Context, Result, anyhow};
+use plotters::coord::Shift;
+use plotters::coord::ranged1d::{AsRangedCoord, ValueFormatter};
+use plotters::element::DashedPathElement;
+use plotters::prelude::*;
+use plotters::style::FontStyle;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
+
+use crate::cli::ImageFormat;
+use crate::control::ControlOutput;
+use crate::predict::PredictOutput;
+
+static FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
+const FAMILY: &str = "sans-serif";
+
+fn register_font() -> Result<()> {
+    static ONCE: Once = Once::new();
+    let mut result = Ok(());
+    ONCE.call_once(|| {
+        result = plotters::style::register_font(FAMILY, FontStyle::Normal, FONT)
+            .map_err(|_| anyhow!("the embedded font could not be loaded"));
+    });
+    result
+}
+
+/// A tick label with three significant digits and no trailing zeros.
+fn tick(v: &f64) -> String {
+    let v = *v;
+    if v == 0.0 || !v.is_finite() {
+        return "0".into();
+    }
+    let decimals = (2 - v.abs().log10().floor() as i32).max(0) as usize;
+    let s = format!("{v:.decimals$}");
+    if s.contains('.') {
+        s.trim_end_matches('0').trim_end_matches('.').to_string()
+    } else {
+        s
+    }
+}
+
+/// A figure title (and an optional second line) above the panels; returns the rest.
+fn titled<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    title: &str,
+    subtitle: Option<&str>,
+) -> Result<DrawingArea<DB, Shift>> {
+    let height = if subtitle.is_some() { 76 } else { 46 };
+    let (top, rest) = root.split_vertically(height);
+    let (w, _) = top.dim_in_pixel();
+    let center =
+        |size| TextStyle::from((FAMILY, size).into_font()).pos(Pos::new(HPos::Center, VPos::Top));
+    top.draw(&Text::new(
+        title.to_string(),
+        (w as i32 / 2, 10),
+        center(26),
+    ))
+    .map_err(err)?;
+    if let Some(sub) = subtitle {
+        top.draw(&Text::new(sub.to_string(), (w as i32 / 2, 44), center(20)))
+            .map_err(err)?;
+    }
+    Ok(rest)
+}
+
+fn err(e: impl std::fmt::Display) -> anyhow::Error {
+    anyhow!("drawing failed: {e}")
+}
+
+/// How a method is drawn.
+#[derive(Debug, Clone, Copy)]
+struct Look {
+    color: RGBColor,
+    dashed: bool,
+}
+
+fn look(label: &str, index: usize) -> Look {
+    let (model, adapt) = label.split_once('+').unwrap_or((label, ""));
+    let color = match (model, adapt) {
+        ("Oracle", "") => RGBColor(0, 0, 0),
+        ("Oracle", _) => RGBColor(127, 127, 127),
+        (_, "S" | "SMCD") => RGBColor(31, 119, 180),
+        (_, "N" | "None") => RGBColor(255, 127, 14),
+        (_, "G" | "GD") => RGBColor(44, 160, 44),
+        _ => {
+            const P: [RGBColor; 4] = [
+                RGBColor(214, 39, 40),
+                RGBColor(148, 103, 189),
+                RGBColor(140, 86, 75),
+                RGBColor(227, 119, 194),
+            ];
+            P[index % P.len()]
+        }
+    };
+    Look {
+        color,
+        dashed: model == "R" || (model == "Oracle" && !adapt.is_empty()),
+    }
+}
+
+/// Draw one line (solid or dashed), with markers if asked.
+fn draw_line<DB, X, Y>(
+    chart: &mut ChartContext<'_, DB, Cartesian2d<X, Y>>,
+    points: Vec<(f64, f64)>,
+    look: Look,
+    markers: bool,
+) -> Result<()>
+where
+    DB: DrawingBackend,
+    X: Ranged<ValueType = f64>,
+    Y: Ranged<ValueType = f64>,
+{
+    let style = look.color.stroke_width(3);
+    if look.dashed {
+        chart
+            .draw_series(DashedLineSeries::new(points.clone(), 12, 7, style))
+            .map_err(err)?;
+    } else {
+        chart
+            .draw_series(LineSeries::new(points.clone(), style))
+            .map_err(err)?;
+    }
+    if markers {
+        chart
+            .draw_series(
+                points
+                    .iter()
+                    .map(|&p| Circle::new(p, 5, look.color.filled())),
+            )
+            .map_err(err)?;
+    }
+    Ok(())
+}
+
+/// A legend in its own column: a line sample and the label per method, top to bottom.
+fn legend_column<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    heading: &str,
+    entries: &[(String, Look)],
+) -> Result<()> {
+    let text =
+        |size| TextStyle::from((FAMILY, size).into_font()).pos(Pos::new(HPos::Left, VPos::Center));
+    let top = 90;
+    area.draw(&Text::new(heading.to_string(), (10, top), text(20)))
+        .map_err(err)?;
+    for (i, (label, lk)) in entries.iter().enumerate() {
+        let y = top + 36 + 32 * i as i32;
+        let style = lk.color.stroke_width(3);
+        if lk.dashed {
+            area.draw(&DashedPathElement::new(vec![(12, y), (52, y)], 9, 5, style))
+                .map_err(err)?;
+        } else {
+            area.draw(&PathElement::new(vec![(12, y), (52, y)], style))
+                .map_err(err)?;
+        }
+        area.draw(&Text::new(label.clone(), (62, y), text(20)))
+            .map_err(err)?;
+    }
+    Ok(())
+}
+
+/// One panel of the control figure on `area`, with y coordinates `y`; `bands` shades ±1σ.
+fn control_panel<DB, YR>(
+    area: &DrawingArea<DB, Shift>,
+    out: &ControlOutput,
+    caption: &str,
+    y: YR,
+    y_floor: f64,
+    bands: bool,
+) -> Result<()>
+where
+    DB: DrawingBackend,
+    YR: AsRangedCoord<Value = f64>,
+    YR::CoordDescType: ValueFormatter<f64>,
+{
+    let methods = out.methods();
+    let t_max = out
+        .results
+        .iter()
+        .map(|r| r.time_s)
+        .fold(0.0f64, f64::max)
+        .max(1e-9);
+    let mut chart = ChartBuilder::on(area)
+        .caption(caption, (FAMILY, 24))
+        .margin(18)
+        .x_label_area_size(60)
+        .y_label_area_size(80)
+        .build_cartesian_2d(0f64..t_max, y)
+        .map_err(err)?;
+    chart
+        .configure_mesh()
+        .x_desc("time (s)")
+        .y_desc("end-effector error (m)")
+        .y_labels(12)
+        .x_label_formatter(&tick)
+        .y_label_formatter(&tick)
+        .axis_desc_style((FAMILY, 22))
+        .label_style((FAMILY, 18))
+        .x_labels(11)
+        // The log axis's minor lines crowd near each power of ten: leave them out there.
+        .light_line_style(if bands {
+            RGBColor(245, 245, 245)
+        } else {
+            WHITE
+        })
+        .bold_line_style(RGBColor(215, 215, 215))
+        .draw()
+        .map_err(err)?;
+    if bands {
+        for (i, m) in methods.iter().enumerate() {
+            let s = out.series(m);
+            let lk = look(m, i);
+            let mut band: Vec<(f64, f64)> = s
+                .iter()
+                .map(|r| (r.time_s, r.mean_error_m + r.std_error_m))
+                .collect();
+            band.extend(
+                s.iter()
+                    .rev()
+                    .map(|r| (r.time_s, (r.mean_error_m - r.std_error_m).max(y_floor))),
+            );
+            chart
+                .draw_series(std::iter::once(Polygon::new(
+                    band,
+                    lk.color.mix(0.08).filled(),
+                )))
+                .map_err(err)?;
+        }
+    }
+    for (i, m) in methods.iter().enumerate() {
+        let pts = out
+            .series(m)
+            .iter()
+            .map(|r| (r.time_s, r.mean_error_m.max(y_floor)))
+            .collect();
+        draw_line(&mut chart, pts, look(m, i), false)?;
+    }
+    Ok(())
+}
+
+fn control_figure<DB: DrawingBackend>(
+    root: DrawingArea<DB, Shift>,
+    out: &ControlOutput,
+) -> Result<()> {
+    root.fill(&WHITE).map_err(err)?;
+    let reps = out.config["experiment"]["repetitions"]
+        .as_u64()
+        .unwrap_or(0);
+    let dt = out.config["dt_s"].as_f64().unwrap_or(f64::NAN);
+    let speed = out.config["target_speed_rad_s"]
+        .as_f64()
+        .unwrap_or(f64::NAN);
+    let title =
+        "Closed-loop control of a two-link arm with a telescoping link, following a moving target";
+    let sub = format!(
+        "mean end-effector error over {reps} repetitions; dt = {dt} s, target speed {speed} rad/s, K1 = 20, K2 = 5"
+    );
+    let root = titled(&root, title, Some(&sub))?;
+    let (w, _) = root.dim_in_pixel();
+    let (plots, legend) = root.split_horizontally(w.saturating_sub(190));
+    let panels = plots.split_evenly((1, 2));
+    // Linear: the initial error (the same for every method) sets the scale.
+    let at0 = out
+        .results
+        .iter()
+        .filter(|r| r.step == 0)
+        .map(|r| r.mean_error_m + r.std_error_m)
+        .fold(0.0f64, f64::max);
+    let all = out
+        .results
+        .iter()
+        .map(|r| r.mean_error_m + r.std_error_m)
+        .filter(|v| v.is_finite())
+        .fold(0.0f64, f64::max);
+    let y_max = if at0 > 0.0 {
+        (1.1 * at0).min(all * 1.05).max(at0)
+    } else {
+        all.max(1e-6)
+    };
+    control_panel(
+        &panels[0],
+        out,
+        "mean ± 1σ (shaded)",
+        0f64..y_max,
+        0.0,
+        true,
+    )?;
+    // Log: means only, from a bit below the smallest mean to the largest.
+    let means: Vec<f64> = out
+        .results
+        .iter()
+        .map(|r| r.mean_error_m)
+        .filter(|v| v.is_finite() && *v > 0.0)
+        .collect();
+    let lo = means.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = means.iter().copied().fold(0.0f64, f64::max);
+    let (lo, hi) = if lo.is_finite() && hi > lo {
+        (lo / 1.3, hi * 1.3)
+    } else {
+        (1e-3, 10.0)
+    };
+    control_panel(
+        &panels[1],
+        out,
+        "means, log scale",
+        (lo..hi).log_scale(),
+        lo,
+        false,
+    )?;
+    let entries: Vec<(String, Look)> = out
+        .methods()
+        .iter()
+        .enumerate()
+        .map(|(i, m)| (m.clone(), look(m, i)))
+        .collect();
+    legend_column(&legend, "method", &entries)?;
+    root.present().map_err(err)?;
+    Ok(())
+}
+
+/// Methods ordered by their mean log MSE over the grid (best first).
+fn by_performance(out: &PredictOutput) -> Vec<String> {
+    let mut scored: Vec<(f64, String)> = out
+        .methods()
+        .into_iter()
+        .map(|m| {
+            let v: Vec<f64> = out
+                .results
+                .iter()
+                .filter(|r| r.method == m && r.mse > 0.0)
+                .map(|r| r.mse.ln())
+                .collect();
+            (v.iter().sum::<f64>() / v.len().max(1) as f64, m)
+        })
+        .collect();
+    scored.sort_by(|a, b| a.0.total_cmp(&b.0));
+    scored.into_iter().map(|(_, m)| m).collect()
+}
+
+fn lookahead_figure<DB: DrawingBackend>(
+    root: DrawingArea<DB, Shift>,
+    out: &PredictOutput,
+) -> Result<()> {
+    root.fill(&WHITE).map_err(err)?;
+    let tasks = out.config["lookahead"]["n_tasks"].as_u64().unwrap_or(0);
+    let title = format!("Look-ahead prediction error on {tasks} held-out arms");
+    let sub = "MSE over the LS steps after BS burn-in steps; M: multi-task, R: Reptile; S: SMCD, N: none, G: gradient descent";
+    let root = titled(&root, &title, Some(sub))?;
+    let (w, _) = root.dim_in_pixel();
+    let (plots, legend) = root.split_horizontally(w.saturating_sub(190));
+    let (bss, lss) = out.axes();
+    let order = by_performance(out);
+    let methods = out.methods();
+    let hi = out
+        .results
+        .iter()
+        .map(|r| r.mse)
+        .filter(|v| v.is_finite())
+        .fold(0.0f64, f64::max);
+    let hi = if hi > 0.0 { hi * 1.1 } else { 1.0 };
+    // LS values are evenly spaced categories (1, 5, 10, 20 would crowd a linear axis).
+    let x_hi = lss.len().saturating_sub(1) as f64;
+    let ls_label = |v: &f64| {
+        let i = v.round();
+        if (v - i).abs() < 1e-6 && i >= 0.0 && (i as usize) < lss.len() {
+            lss[i as usize].to_string()
+        } else {
+            String::new()
+        }
+    };
+    let n = bss.len().max(1);
+    let panels = plots.split_evenly((1, n));
+    for (&bs, area) in bss.iter().zip(panels.iter()) {
+        let mut chart = ChartBuilder::on(area)
+            .caption(format!("burn-in BS = {bs} steps"), (FAMILY, 24))
+            .margin(14)
+            .x_label_area_size(55)
+            .y_label_area_size(75)
+            .build_cartesian_2d(-0.4..(x_hi + 0.4), 0.0..hi)
+            .map_err(err)?;
+        chart
+            .configure_mesh()
+            .x_desc("look-ahead steps LS")
+            .y_desc("MSE (m²)")
+            .axis_desc_style((FAMILY, 20))
+            .label_style((FAMILY, 17))
+            .x_labels(lss.len() + 1)
+            .x_label_formatter(&ls_label)
+            .y_labels(10)
+            .y_label_formatter(&tick)
+            .light_line_style(RGBColor(245, 245, 245))
+            .bold_line_style(RGBColor(215, 215, 215))
+            .draw()
+            .map_err(err)?;
+        for m in &order {
+            let i = methods.iter().position(|x| x == m).unwrap_or(0);
+            let pts: Vec<(f64, f64)> = lss
+                .iter()
+                .enumerate()
+                .filter_map(|(j, &ls)| out.cell(m, bs, ls).map(|c| (j as f64, c.mse)))
+                .collect();
+            draw_line(&mut chart, pts, look(m, i), true)?;
+        }
+    }
+    let entries: Vec<(String, Look)> = order
+        .iter()
+        .map(|m| {
+            let i = methods.iter().position(|x| x == m).unwrap_or(0);
+            (m.clone(), look(m, i))
+        })
+        .collect();
+    legend_column(&legend, "best first", &entries)?;
+    root.present().map_err(err)?;
+    Ok(())
+}
+
+fn extension(f: ImageFormat) -> &'static str {
+    match f {
+        ImageFormat::Svg => "svg",
+        ImageFormat::Png => "png",
+    }
+}
+
+/// Which figure.
+#[derive(Debug, Clone, Copy)]
+enum Figure<'a> {
+    Control(&'a ControlOutput),
+    Lookahead(&'a PredictOutput),
+}
+
+fn draw_on<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, fig: Figure<'_>) -> Result<()> {
+    match fig {
+        Figure::Control(o) => control_figure(root, o),
+        Figure::Lookahead(o) => lookahead_figure(root, o),
+    }
+}
+
+fn save_figure(
+    fig: Figure<'_>,
+    stem: &Path,
+    formats: &[ImageFormat],
+    size: (u32, u32),
+) -> Result<Vec<PathBuf>> {
+    register_font()?;
+    let mut written = Vec::new();
+    for &f in formats {
+        let mut path = stem.as_os_str().to_owned();
+        path.push(".");
+        path.push(extension(f));
+        let path = PathBuf::from(path);
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        }
+        match f {
+            ImageFormat::Svg => draw_on(SVGBackend::new(&path, size).into_drawing_area(), fig),
+            ImageFormat::Png => draw_on(BitMapBackend::new(&path, size).into_drawing_area(), fig),
+        }
+        .with_context(|| format!("writing {}", path.display()))?;
+        written.push(path);
+    }
+    Ok(written)
+}
+
+/// The control figure as `<stem>.svg` / `<stem>.png`.
+pub fn save_control(
+    out: &ControlOutput,
+    stem: &Path,
+    formats: &[ImageFormat],
+) -> Result<Vec<PathBuf>> {
+    save_figure(Figure::Control(out), stem, formats, (2100, 850))
+}
+
+/// The look-ahead figure as `<stem>.svg` / `<stem>.png`.
+pub fn save_lookahead(
+    out: &PredictOutput,
+    stem: &Path,
+    formats: &[ImageFormat],
+) -> Result<Vec<PathBuf>> {
+    let (bss, _) = out.axes();
+    let w = (470 * bss.len().max(1) as u32).max(1100) + 240;
+    save_figure(Figure::Lookahead(out), stem, formats, (w, 720))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ticks_have_three_significant_digits() {
+        assert_eq!(tick(&0.7000000000000001), "0.7");
+        assert_eq!(tick(&0.0), "0");
+        assert_eq!(tick(&1.5), "1.5");
+        assert_eq!(tick(&0.012345), "0.0123");
+        assert_eq!(tick(&250.0), "250");
+    }
+
+    #[test]
+    fn looks_follow_model_and_adaptation() {
+        assert!(!look("M+SMCD", 0).dashed && look("R+S", 0).dashed);
+        assert_eq!(look("M+S", 0).color, look("R+SMCD", 0).color);
+        assert_ne!(look("M+N", 0).color, look("M+G", 0).color);
+    }
+}

@@ -1,0 +1,413 @@
+//! `smcd run`: the whole pipeline on an embedded configuration.
+//!
+//! 1. motor-babbling data of the two-link arm;
+//! 2. a multi-task (M) and a Reptile (R) model, cached in the output folder next to a JSON
+//!    sidecar holding their training configuration (a second run with the same
+//!    configuration reuses them; any change retrains);
+//! 3. the look-ahead grid (`predict.json`) and the control experiment (`control.json`);
+//! 4. `run.mcap` (the grid's cells, repetition 0 of every control method with filter state
+//!    and a 3D scene), plots (`lookahead.svg/png`, `control.svg/png`), `run.json`;
+//! 5. a summary on stdout.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use serde::{Deserialize, Serialize};
+use serde_json::{Value, json};
+use smcd_sim::control::{DT_S, TARGET_SPEED_RAD_S};
+use smcd_sim::experiments::{ControlExperimentConfig, LookaheadConfig};
+use smcd_sim::two_link::babbling_dataset;
+use std::sync::Arc;
+
+use crate::cli::{
+    FeedbackArg, FilterArgs, GdArgs, GdLayersArg, ImageFormat, MaskLayers, OptimizerArg,
+    PredictModeArg, ResamplingArg, RunArgs, Task, TrainMethod, TrainOptions,
+};
+use crate::control::{self, ControlSetup};
+use crate::mcap_log::McapLog;
+use crate::methods::{self, Models};
+use crate::plots;
+use crate::predict::{self, PredictSetup};
+use crate::progress::{Reporter, with_threads};
+use crate::train::{self, Cached, TrainSpec, TrainSummary};
+
+/// The embedded configuration of a run.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct RunConfig {
+    /// `"default"` or `"tiny"`.
+    pub profile: String,
+    /// Seed of data and models; look-ahead uses `seed + 1`, control `seed + 2`.
+    pub seed: u64,
+    /// Hidden width.
+    pub hidden: usize,
+    /// Hidden layers.
+    pub depth: usize,
+    /// Training tasks.
+    pub train_tasks: usize,
+    /// Episodes per training task.
+    pub episodes: usize,
+    /// Multi-task epochs.
+    pub multitask_epochs: usize,
+    /// Multi-task Adam learning rate.
+    pub multitask_lr: f32,
+    /// Reptile epochs.
+    pub reptile_epochs: usize,
+    /// Held-out look-ahead arms.
+    pub lookahead_tasks: usize,
+    /// Burn-in steps.
+    pub burn_in: Vec<usize>,
+    /// Look-ahead steps.
+    pub lookahead: Vec<usize>,
+    /// Control repetitions.
+    pub repetitions: usize,
+    /// SMCD particles.
+    pub particles: usize,
+}
+
+impl RunConfig {
+    /// The default run: small models, the paper's protocols, 1000 control repetitions.
+    pub fn default_run(seed: u64) -> Self {
+        RunConfig {
+            profile: "default".into(),
+            seed,
+            hidden: 256,
+            depth: 2,
+            train_tasks: 200,
+            episodes: 50,
+            multitask_epochs: 20,
+            multitask_lr: 1e-3,
+            reptile_epochs: 20,
+            lookahead_tasks: 100,
+            burn_in: vec![0, 5, 10, 20],
+            lookahead: vec![1, 5, 10, 20],
+            repetitions: 1000,
+            particles: 200,
+        }
+    }
+
+    /// A seconds-long run for tests.
+    pub fn tiny(seed: u64) -> Self {
+        RunConfig {
+            profile: "tiny".into(),
+            seed,
+            hidden: 32,
+            depth: 2,
+            train_tasks: 16,
+            episodes: 8,
+            multitask_epochs: 2,
+            multitask_lr: 1e-3,
+            reptile_epochs: 2,
+            lookahead_tasks: 6,
+            burn_in: vec![0, 5],
+            lookahead: vec![1, 5],
+            repetitions: 6,
+            particles: 32,
+        }
+    }
+
+    fn train_options(&self, method: TrainMethod) -> TrainOptions {
+        TrainOptions {
+            hidden: self.hidden,
+            depth: self.depth,
+            dropout: 0.5,
+            masked: MaskLayers::Last,
+            epochs: match method {
+                TrainMethod::Multitask => self.multitask_epochs,
+                TrainMethod::Reptile => self.reptile_epochs,
+            },
+            batch_size: 64,
+            lr: match method {
+                TrainMethod::Multitask => Some(self.multitask_lr),
+                TrainMethod::Reptile => None,
+            },
+            outer_lr: 0.1,
+            inner_epochs: 1,
+            tasks: self.train_tasks,
+            episodes: self.episodes,
+            episode_steps: 10,
+        }
+    }
+
+    fn filter_args(&self) -> FilterArgs {
+        FilterArgs {
+            particles: self.particles,
+            flip_prob: 0.01,
+            sigma_obs: 0.05,
+            resampling: ResamplingArg::Systematic,
+            ess_threshold: 1.0,
+            predict_mode: PredictModeArg::Mmse,
+        }
+    }
+
+    fn gd_args(&self) -> GdArgs {
+        GdArgs {
+            gd_lr: 1e-3,
+            gd_steps: 1,
+            gd_window: 16,
+            gd_optimizer: OptimizerArg::Adam,
+            gd_layers: GdLayersArg::All,
+        }
+    }
+}
+
+/// A model of the run and where it came from.
+#[derive(Debug, Clone, Serialize)]
+struct ModelInfo {
+    path: PathBuf,
+    cached: bool,
+    summary: TrainSummary,
+}
+
+/// Train or reuse the M and R models.
+fn models(
+    out: &Path,
+    cfg: &RunConfig,
+    retrain: bool,
+    reporter: &Reporter,
+) -> Result<(Models, Vec<ModelInfo>)> {
+    let mut data = None;
+    let mut infos = Vec::new();
+    let mut loaded = Vec::new();
+    for method in [TrainMethod::Multitask, TrainMethod::Reptile] {
+        let spec = TrainSpec::new(Task::TwoLink, method, &cfg.train_options(method), cfg.seed)?;
+        let name = match method {
+            TrainMethod::Multitask => "model-multitask.safetensors",
+            TrainMethod::Reptile => "model-reptile.safetensors",
+        };
+        let path = out.join(name);
+        let cached = if retrain {
+            Cached::Miss("--retrain".into())
+        } else {
+            train::load_cached(&path, &spec)?
+        };
+        let (model, summary, was_cached) = match cached {
+            Cached::Hit(model, summary) => {
+                reporter.note(format!(
+                    "train {}: reusing cached model {} (same training configuration)",
+                    spec.prefix(),
+                    path.display()
+                ));
+                (model, summary, true)
+            }
+            Cached::Miss(why) => {
+                reporter.note(format!("train {}: training ({why})", spec.prefix()));
+                if data.is_none() {
+                    data = Some(babbling_dataset(&spec.data)?);
+                }
+                let d = data.as_ref().expect("just generated");
+                let (model, summary) = train::train_model(&spec, d, reporter)?;
+                train::save_model(&path, &model, &spec, &summary)?;
+                (model, summary, false)
+            }
+        };
+        loaded.push(Arc::new(model));
+        infos.push(ModelInfo {
+            path,
+            cached: was_cached,
+            summary,
+        });
+    }
+    let reptile = loaded.pop();
+    let multitask = loaded.pop();
+    Ok((
+        Models {
+            multitask,
+            reptile,
+            paths: (Some(infos[0].path.clone()), Some(infos[1].path.clone())),
+        },
+        infos,
+    ))
+}
+
+fn write_json(path: &Path, v: &impl Serialize) -> Result<()> {
+    std::fs::write(path, serde_json::to_string_pretty(v)? + "\n")
+        .with_context(|| format!("writing {}", path.display()))
+}
+
+/// Run `smcd run`.
+pub fn run(args: &RunArgs) -> Result<()> {
+    let start = Instant::now();
+    let reporter = Reporter::new(args.common.quiet);
+    let seed = args.common.seed;
+    let mut cfg = if args.tiny {
+        RunConfig::tiny(seed)
+    } else {
+        RunConfig::default_run(seed)
+    };
+    if let Some(r) = args.repetitions {
+        cfg.repetitions = r;
+    }
+    if let Some(t) = args.tasks {
+        cfg.lookahead_tasks = t;
+    }
+    if cfg.repetitions == 0 || cfg.lookahead_tasks == 0 {
+        anyhow::bail!("--repetitions and --tasks must be at least 1");
+    }
+    let out = &args.out;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let threads = args
+        .common
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    reporter.note(format!(
+        "smcd run ({} profile) into {}: seed {seed}, {threads} threads; control task dt = {DT_S} s, target speed {TARGET_SPEED_RAD_S} rad/s",
+        cfg.profile,
+        out.display()
+    ));
+
+    let mut timings = serde_json::Map::new();
+    let t = Instant::now();
+    let (models, infos) = with_threads(args.common.threads, || {
+        models(out, &cfg, args.retrain, &reporter)
+    })?;
+    timings.insert("models_s".into(), json!(t.elapsed().as_secs_f64()));
+
+    // Look-ahead grid.
+    let fa = cfg.filter_args();
+    let psetup = PredictSetup {
+        grid: LookaheadConfig {
+            n_tasks: cfg.lookahead_tasks,
+            burn_in_steps: cfg.burn_in.clone(),
+            lookahead_steps: cfg.lookahead.clone(),
+            seed: seed.wrapping_add(1),
+            ..Default::default()
+        },
+        filter: methods::filter_config(&fa, seed.wrapping_add(1))?,
+        mode: methods::predict_mode(&fa),
+        gd: methods::gd_config(&cfg.gd_args()),
+    };
+    let t = Instant::now();
+    let grid = with_threads(args.common.threads, || {
+        predict::run_grid(&models, &psetup, &reporter)
+    })?;
+    timings.insert("predict_s".into(), json!(t.elapsed().as_secs_f64()));
+    let mut pconfig = psetup.describe(&models, seed.wrapping_add(1));
+    pconfig["lookahead"] = serde_json::to_value(&grid.config)?;
+    let pout = predict::output(&grid, pconfig);
+
+    // Control.
+    let csetup = ControlSetup {
+        experiment: ControlExperimentConfig {
+            control: control::control_config(smcd_sim::control::N_STEPS, FeedbackArg::Measured)?,
+            repetitions: cfg.repetitions,
+            seed: seed.wrapping_add(2),
+            record_trace: false,
+        },
+        filter: methods::filter_config(&fa, seed.wrapping_add(2))?,
+        mode: methods::predict_mode(&fa),
+        gd: methods::gd_config(&cfg.gd_args()),
+        pf: control::pf_config(200, 0.02, seed.wrapping_add(2))?,
+    };
+    let t = Instant::now();
+    let (cres, rec) = with_threads(args.common.threads, || {
+        control::run_with_recording(&models, &csetup, true, &reporter)
+    })?;
+    timings.insert("control_s".into(), json!(t.elapsed().as_secs_f64()));
+    let cout = control::output(&cres, csetup.describe(&models));
+
+    // Files.
+    let t = Instant::now();
+    let predict_json = out.join("predict.json");
+    let control_json = out.join("control.json");
+    write_json(&predict_json, &pout)?;
+    write_json(&control_json, &cout)?;
+    let full_config = json!({
+        "command": "run",
+        "version": methods::version(),
+        "seed": seed,
+        "dt_s": DT_S,
+        "target_speed_rad_s": TARGET_SPEED_RAD_S,
+        "run": cfg,
+        "predict": pout.config,
+        "control": cout.config,
+    });
+    let mcap_path = out.join("run.mcap");
+    let mut log = McapLog::create(&mcap_path, &full_config)?;
+    log.lookahead(&pout)?;
+    if let Some(rec) = &rec {
+        log.control(&cout, rec, &csetup.experiment.control)?;
+    }
+    log.finish()?;
+    let formats = [ImageFormat::Svg, ImageFormat::Png];
+    let mut files = vec![predict_json, control_json, mcap_path];
+    files.extend(plots::save_lookahead(
+        &pout,
+        &out.join("lookahead"),
+        &formats,
+    )?);
+    files.extend(plots::save_control(&cout, &out.join("control"), &formats)?);
+    timings.insert("outputs_s".into(), json!(t.elapsed().as_secs_f64()));
+    let total = start.elapsed().as_secs_f64();
+    timings.insert("total_s".into(), json!(total));
+    let run_json = out.join("run.json");
+    files.push(run_json.clone());
+    write_json(
+        &run_json,
+        &json!({
+            "version": methods::version(),
+            "config": full_config,
+            "models": infos,
+            "threads": threads,
+            "timings": Value::Object(timings),
+            "files": files,
+        }),
+    )?;
+
+    // Summary.
+    println!(
+        "smcd run ({} profile): {} in {total:.1} s (seed {seed}, {threads} threads)",
+        cfg.profile,
+        out.display()
+    );
+    for (prefix, info) in ["M (multi-task)", "R (Reptile)"].iter().zip(&infos) {
+        println!(
+            "model {prefix:<15} {} hidden {}×{}, dropout 0.5, {} samples, held-out MSE {:.4} ({})",
+            info.path.display(),
+            cfg.depth,
+            cfg.hidden,
+            info.summary.samples,
+            info.summary.heldout_mse,
+            if info.cached { "cached" } else { "trained" }
+        );
+    }
+    println!();
+    print!("{}", predict::table(&pout));
+    println!();
+    print!("{}", control::table(&cout));
+    println!();
+    println!("files:");
+    for f in &files {
+        println!("  {}", f.display());
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    use super::*;
+    use crate::cli::{Cli, Command};
+
+    /// `smcd train` with its defaults trains exactly `smcd run`'s models (same cache key).
+    #[test]
+    fn train_defaults_are_the_run_models() {
+        for (name, method) in [
+            ("multitask", TrainMethod::Multitask),
+            ("reptile", TrainMethod::Reptile),
+        ] {
+            let cli =
+                Cli::try_parse_from(["smcd", "train", "--method", name, "--out", "x.safetensors"])
+                    .unwrap();
+            let Command::Train(args) = cli.command else {
+                panic!("not train")
+            };
+            let from_train = TrainSpec::new(Task::TwoLink, method, &args.train, 0).unwrap();
+            let cfg = RunConfig::default_run(0);
+            let from_run =
+                TrainSpec::new(Task::TwoLink, method, &cfg.train_options(method), 0).unwrap();
+            assert_eq!(from_train, from_run, "{name}");
+        }
+    }
+}

@@ -1,0 +1,342 @@
+//! `smcd train`: a dropout MLP of the two-link arm, trained on motor-babbling data with
+//! multi-task Adam or Reptile, written as safetensors with a JSON sidecar.
+//!
+//! The sidecar (`<model>.json`) holds the full training configuration ([`TrainSpec`]) and
+//! what training did; `smcd run` compares it with the configuration it wants and reuses the
+//! model when they are equal (a model cache keyed by its training configuration).
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use serde::{Deserialize, Serialize};
+use serde_json::json;
+use smcd_core::train::{self, Dataset};
+use smcd_core::{Activation, MaskSpec, MaskedMlp, MultiTaskConfig, ReptileConfig};
+use smcd_sim::two_link::{BabblingConfig, babbling_dataset};
+
+use crate::cli::{MaskLayers, Task, TrainArgs, TrainMethod, TrainOptions};
+use crate::progress::{Reporter, with_threads};
+
+/// Format tag of the sidecar.
+pub const SIDECAR_FORMAT: &str = "smcd-train/1";
+
+/// Everything that determines a trained model: data, network, optimiser, seeds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainSpec {
+    /// The task.
+    pub task: Task,
+    /// Multi-task or Reptile.
+    pub method: TrainMethod,
+    /// The motor-babbling training set.
+    pub data: BabblingConfig,
+    /// Layer widths, input to output.
+    pub widths: Vec<usize>,
+    /// Hidden activation.
+    pub activation: Activation,
+    /// Dropout rate p.
+    pub dropout: f32,
+    /// Which hidden layers carry dropout.
+    pub masked: MaskLayers,
+    /// Seed of the initial weights.
+    pub init_seed: u64,
+    /// Multi-task settings (method = multitask).
+    pub multitask: Option<MultiTaskConfig>,
+    /// Reptile settings (method = reptile).
+    pub reptile: Option<ReptileConfig>,
+}
+
+impl TrainSpec {
+    /// The specification for `method` from command-line options and a seed. The seed fixes
+    /// the data, the initial weights and the training streams; M and R models trained with
+    /// the same seed see the same data.
+    pub fn new(task: Task, method: TrainMethod, opts: &TrainOptions, seed: u64) -> Result<Self> {
+        if opts.hidden == 0 || opts.depth == 0 {
+            bail!("--hidden and --depth must be at least 1");
+        }
+        if !(0.0..1.0).contains(&opts.dropout) {
+            bail!("--dropout must lie in [0, 1), got {}", opts.dropout);
+        }
+        if opts.epochs == 0 || opts.batch_size == 0 {
+            bail!("--epochs and --batch-size must be at least 1");
+        }
+        let mut widths = vec![2];
+        widths.extend(std::iter::repeat_n(opts.hidden, opts.depth));
+        widths.push(2);
+        let data = BabblingConfig {
+            n_tasks: opts.tasks,
+            episodes_per_task: opts.episodes,
+            steps_per_episode: opts.episode_steps,
+            seed,
+            ..Default::default()
+        };
+        let (multitask, reptile) = match method {
+            TrainMethod::Multitask => (
+                Some(MultiTaskConfig {
+                    epochs: opts.epochs,
+                    batch_size: opts.batch_size,
+                    lr: opts.lr.unwrap_or(1e-3),
+                    seed,
+                }),
+                None,
+            ),
+            TrainMethod::Reptile => (
+                None,
+                Some(ReptileConfig {
+                    epochs: opts.epochs,
+                    batch_size: opts.batch_size,
+                    inner_lr: opts.lr.unwrap_or(0.02),
+                    inner_epochs: opts.inner_epochs,
+                    outer_lr_start: opts.outer_lr,
+                    outer_lr_end: 0.0,
+                    seed,
+                }),
+            ),
+        };
+        Ok(TrainSpec {
+            task,
+            method,
+            data,
+            widths,
+            activation: Activation::Relu,
+            dropout: opts.dropout,
+            masked: opts.masked,
+            init_seed: seed,
+            multitask,
+            reptile,
+        })
+    }
+
+    /// The untrained network.
+    fn init(&self) -> Result<MaskedMlp> {
+        let masks = match self.masked {
+            MaskLayers::All => MaskSpec::All,
+            MaskLayers::Last => MaskSpec::Last,
+        };
+        Ok(train::init_mlp(
+            &self.widths,
+            self.activation,
+            self.dropout,
+            masks,
+            self.init_seed,
+        )?)
+    }
+
+    /// "M" or "R", the paper's prefix.
+    pub fn prefix(&self) -> &'static str {
+        match self.method {
+            TrainMethod::Multitask => "M",
+            TrainMethod::Reptile => "R",
+        }
+    }
+}
+
+/// What a training run did.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainSummary {
+    /// Training samples.
+    pub samples: usize,
+    /// Parameters of the network.
+    pub n_params: usize,
+    /// Mask dimension D.
+    pub mask_dim: usize,
+    /// Mean training loss (with dropout) of every epoch.
+    pub epoch_losses: Vec<f32>,
+    /// Eval-mode MSE on held-out arms (fresh tasks from the same distribution).
+    pub heldout_mse: f32,
+    /// Samples per second.
+    pub samples_per_s: f64,
+    /// Wall time.
+    pub seconds: f64,
+}
+
+/// The sidecar file next to a model.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Sidecar {
+    /// [`SIDECAR_FORMAT`].
+    pub format: String,
+    /// smcd version that wrote it.
+    pub version: String,
+    /// The training configuration.
+    pub spec: serde_json::Value,
+    /// What training did.
+    pub summary: TrainSummary,
+}
+
+/// `model.safetensors` → `model.safetensors.json`.
+pub fn sidecar_path(model: &Path) -> PathBuf {
+    let mut s = model.as_os_str().to_owned();
+    s.push(".json");
+    PathBuf::from(s)
+}
+
+/// A held-out set for reporting: arms the training never saw.
+fn heldout_dataset(spec: &TrainSpec) -> Result<Dataset> {
+    let cfg = BabblingConfig {
+        n_tasks: 50,
+        episodes_per_task: 10,
+        seed: spec.data.seed ^ 0x0048_454c_444f_5554,
+        ..spec.data.clone()
+    };
+    Ok(babbling_dataset(&cfg)?)
+}
+
+/// Train the model `spec` describes on `data` (which must be `spec.data`'s dataset).
+pub fn train_model(
+    spec: &TrainSpec,
+    data: &Dataset,
+    reporter: &Reporter,
+) -> Result<(MaskedMlp, TrainSummary)> {
+    let mut model = spec.init()?;
+    let label = format!("train {}", spec.prefix());
+    let epochs = spec
+        .multitask
+        .as_ref()
+        .map(|c| c.epochs)
+        .or(spec.reptile.as_ref().map(|c| c.epochs))
+        .unwrap_or(0);
+    let stage = reporter.bar(&label, epochs as u64);
+    let bar = stage.bar().clone();
+    let mut progress = |p: &train::TrainProgress| {
+        if p.done == p.per_epoch {
+            bar.set_position(p.epoch as u64 + 1);
+        }
+        if p.done % 16 == 0 || p.done == p.per_epoch {
+            bar.set_message(format!("loss {:.4}", p.loss));
+        }
+    };
+    let report = match (spec.method, &spec.multitask, &spec.reptile) {
+        (TrainMethod::Multitask, Some(c), _) => {
+            train::train_multitask(&mut model, data, c, &mut progress)?
+        }
+        (TrainMethod::Reptile, _, Some(c)) => {
+            train::train_reptile(&mut model, data, c, &mut progress)?
+        }
+        _ => bail!("the training configuration lacks the settings of its method"),
+    };
+    let heldout = heldout_dataset(spec)?;
+    let heldout_mse = train::evaluate_mse(&model, &heldout, 0..heldout.len())?;
+    let last = report.epoch_losses.last().copied().unwrap_or(f32::NAN);
+    let seconds = stage
+        .finish(format!(
+            "{} epochs, loss {last:.4}, held-out MSE {heldout_mse:.4}",
+            report.epoch_losses.len()
+        ))
+        .as_secs_f64();
+    let summary = TrainSummary {
+        samples: data.len(),
+        n_params: model.n_params(),
+        mask_dim: model.mask_dim(),
+        epoch_losses: report.epoch_losses,
+        heldout_mse,
+        samples_per_s: report.samples_per_s,
+        seconds,
+    };
+    Ok((model, summary))
+}
+
+/// Write the model and its sidecar.
+pub fn save_model(
+    path: &Path,
+    model: &MaskedMlp,
+    spec: &TrainSpec,
+    summary: &TrainSummary,
+) -> Result<()> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    model
+        .save(path)
+        .with_context(|| format!("writing {}", path.display()))?;
+    let sidecar = Sidecar {
+        format: SIDECAR_FORMAT.into(),
+        version: env!("CARGO_PKG_VERSION").into(),
+        spec: serde_json::to_value(spec)?,
+        summary: summary.clone(),
+    };
+    let side = sidecar_path(path);
+    std::fs::write(&side, serde_json::to_string_pretty(&sidecar)? + "\n")
+        .with_context(|| format!("writing {}", side.display()))?;
+    Ok(())
+}
+
+/// Why a cached model cannot be used, or the model and its summary.
+pub enum Cached {
+    /// The model on disk was trained with exactly this configuration.
+    Hit(MaskedMlp, TrainSummary),
+    /// It must be (re)trained, for this reason.
+    Miss(String),
+}
+
+/// Look for a model at `path` trained with `spec`.
+pub fn load_cached(path: &Path, spec: &TrainSpec) -> Result<Cached> {
+    let side = sidecar_path(path);
+    if !path.exists() || !side.exists() {
+        return Ok(Cached::Miss("no cached model".into()));
+    }
+    let text =
+        std::fs::read_to_string(&side).with_context(|| format!("reading {}", side.display()))?;
+    let sidecar: Sidecar = match serde_json::from_str(&text) {
+        Ok(s) => s,
+        Err(e) => return Ok(Cached::Miss(format!("unreadable sidecar ({e})"))),
+    };
+    if sidecar.format != SIDECAR_FORMAT {
+        return Ok(Cached::Miss(format!("sidecar format {}", sidecar.format)));
+    }
+    if sidecar.spec != serde_json::to_value(spec)? {
+        return Ok(Cached::Miss("the training configuration changed".into()));
+    }
+    match MaskedMlp::load(path) {
+        Ok(model) => Ok(Cached::Hit(model, sidecar.summary)),
+        Err(e) => Ok(Cached::Miss(format!("unreadable weights ({e})"))),
+    }
+}
+
+/// Load a model given on the command line, with a clear error.
+pub fn load_model(path: &Path) -> Result<MaskedMlp> {
+    if !path.exists() {
+        bail!("model file {} does not exist", path.display());
+    }
+    MaskedMlp::load(path).with_context(|| format!("loading model {}", path.display()))
+}
+
+/// Run `smcd train`.
+pub fn run(args: &TrainArgs) -> Result<()> {
+    let reporter = Reporter::new(args.common.quiet);
+    let spec = TrainSpec::new(args.task, args.method, &args.train, args.common.seed)?;
+    let (model, summary) = with_threads(args.common.threads, || {
+        let data = babbling_dataset(&spec.data)?;
+        train_model(&spec, &data, &reporter)
+    })?;
+    save_model(&args.out, &model, &spec, &summary)?;
+    let out = json!({
+        "model": args.out,
+        "sidecar": sidecar_path(&args.out),
+        "spec": spec,
+        "summary": summary,
+    });
+    if args.json {
+        println!("{out}");
+        return Ok(());
+    }
+    let last = summary.epoch_losses.last().copied().unwrap_or(f32::NAN);
+    println!(
+        "smcd train  task=two-link method={} widths={:?} dropout={} masked={}",
+        serde_json::to_value(spec.method)?.as_str().unwrap_or("?"),
+        spec.widths,
+        spec.dropout,
+        serde_json::to_value(spec.masked)?.as_str().unwrap_or("?"),
+    );
+    println!("  samples                 {:>10}", summary.samples);
+    println!("  parameters              {:>10}", summary.n_params);
+    println!("  mask dimension          {:>10}", summary.mask_dim);
+    println!(
+        "  epochs                  {:>10}",
+        summary.epoch_losses.len()
+    );
+    println!("  final training loss     {last:>10.5}");
+    println!("  held-out MSE (eval)     {:>10.5}", summary.heldout_mse);
+    println!("  samples per second      {:>10.3e}", summary.samples_per_s);
+    println!("  wall time               {:>10.1} s", summary.seconds);
+    println!("  wrote                   {}", args.out.display());
+    Ok(())
+}

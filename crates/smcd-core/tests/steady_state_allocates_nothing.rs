@@ -1,10 +1,13 @@
 //! A counting global allocator shows zero heap allocations over 100 steady-state steps
 //! (with predictions and Jacobians, as a control loop makes them), on a multi-threaded
-//! pool and single-threaded, for both mask layouts.
+//! pool and single-threaded, for both mask layouts. Only the threads of the pool under test
+//! are counted: other threads of the test process (another pool's workers starting up or
+//! exiting, the harness) allocate on their own schedule.
 
 mod common;
 
 use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 use common::{normals, random_model};
@@ -15,9 +18,18 @@ struct Counting;
 static COUNTING: AtomicBool = AtomicBool::new(false);
 static ALLOCS: AtomicUsize = AtomicUsize::new(0);
 
+thread_local! {
+    /// Set on the threads of the pool under test.
+    static IN_TEST_POOL: Cell<bool> = const { Cell::new(false) };
+}
+
+fn counted() -> bool {
+    COUNTING.load(Ordering::SeqCst) && IN_TEST_POOL.try_with(Cell::get).unwrap_or(false)
+}
+
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if COUNTING.load(Ordering::SeqCst) {
+        if counted() {
             ALLOCS.fetch_add(1, Ordering::SeqCst);
         }
         unsafe { System.alloc(layout) }
@@ -26,7 +38,7 @@ unsafe impl GlobalAlloc for Counting {
         unsafe { System.dealloc(ptr, layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if COUNTING.load(Ordering::SeqCst) {
+        if counted() {
             ALLOCS.fetch_add(1, Ordering::SeqCst);
         }
         unsafe { System.realloc(ptr, layout, new_size) }
@@ -37,7 +49,9 @@ unsafe impl GlobalAlloc for Counting {
 static GLOBAL: Counting = Counting;
 
 fn count_allocations(pool: &rayon::ThreadPool, spec: MaskSpec) -> usize {
-    pool.install(|| {
+    // Every worker has started (it runs this) and is marked as counted.
+    pool.broadcast(|_| IN_TEST_POOL.with(|c| c.set(true)));
+    let n = pool.install(|| {
         let model = random_model(9, &[2, 128, 128, 2], spec, 0.5, Activation::Relu);
         let cfg = FilterConfig {
             n_particles: 600,
@@ -67,7 +81,9 @@ fn count_allocations(pool: &rayon::ThreadPool, spec: MaskSpec) -> usize {
         }
         COUNTING.store(false, Ordering::SeqCst);
         ALLOCS.load(Ordering::SeqCst)
-    })
+    });
+    pool.broadcast(|_| IN_TEST_POOL.with(|c| c.set(false)));
+    n
 }
 
 #[test]

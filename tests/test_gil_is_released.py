@@ -108,3 +108,13 @@ def test_second_thread_on_same_filter_is_refused_not_corrupting(workload):
         t.join()
     assert errors, "the other thread never ran during run(), or its call was not refused"
     assert "borrow" in str(errors[0]).lower()
+
+
+def test_train_multitask_releases_the_gil():
+    rng = np.random.default_rng(3)
+    x = rng.standard_normal((2000, 2)).astype(np.float32)
+    y = np.sin(x).astype(np.float32)
+    model = smcd.init_mlp([2, 128, 128, 2], seed=0)
+    calls = []
+    assert advanced_during(lambda: smcd.train_multitask(model, x, y, epochs=8, progress=lambda *a: calls.append(a))) > 0
+    assert len(calls) == 8

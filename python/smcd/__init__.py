@@ -23,6 +23,8 @@ once); every call that computes releases the GIL. Errors derive from :class:`Smc
 from smcd._smcd import (
     DegenerateWeightsError,
     DtypeError,
+    EvalAdapter,
+    GdAdapter,
     InvalidParameterError,
     MaskedMlp,
     NonFiniteError,
@@ -30,13 +32,20 @@ from smcd._smcd import (
     SmcdError,
     SmcdFilter,
     StepReport,
+    TrainReport,
     WeightsFileError,
     __version__,
+    evaluate_mse,
+    init_mlp,
+    train_multitask,
+    train_reptile,
 )
 
 __all__ = [
     "DegenerateWeightsError",
     "DtypeError",
+    "EvalAdapter",
+    "GdAdapter",
     "InvalidParameterError",
     "MaskedMlp",
     "NonFiniteError",
@@ -44,6 +53,11 @@ __all__ = [
     "SmcdError",
     "SmcdFilter",
     "StepReport",
+    "TrainReport",
     "WeightsFileError",
     "__version__",
+    "evaluate_mse",
+    "init_mlp",
+    "train_multitask",
+    "train_reptile",
 ]

@@ -1,7 +1,7 @@
 """Type stubs of the compiled module ``smcd._smcd`` (checked by ``mypy.stubtest``)."""
 
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any, ClassVar, Literal, final
 
 import numpy as np
@@ -11,6 +11,8 @@ __version__: str
 __all__ = [
     "DegenerateWeightsError",
     "DtypeError",
+    "EvalAdapter",
+    "GdAdapter",
     "InvalidParameterError",
     "MaskedMlp",
     "NonFiniteError",
@@ -18,8 +20,13 @@ __all__ = [
     "SmcdError",
     "SmcdFilter",
     "StepReport",
+    "TrainReport",
     "WeightsFileError",
     "__version__",
+    "evaluate_mse",
+    "init_mlp",
+    "train_multitask",
+    "train_reptile",
 ]
 
 _ArrayLike = npt.ArrayLike
@@ -131,6 +138,7 @@ class SmcdFilter:
         init: Literal["prior", "all_ones"] = "prior",
     ) -> SmcdFilter: ...
     def step(self, x: _ArrayLike, z: _ArrayLike) -> StepReport: ...
+    def observe(self, x: _ArrayLike, z: _ArrayLike) -> StepReport: ...
     def run(self, xs: _ArrayLike, zs: _ArrayLike) -> _F64: ...
     def predict(self, x: _ArrayLike, mode: Literal["mmse", "binarized", "mixture"] = "mmse") -> _F32: ...
     def predict_particles(self, x: _ArrayLike) -> _F32: ...
@@ -169,3 +177,101 @@ class SmcdFilter:
     def ess_threshold(self) -> float: ...
     @property
     def seed(self) -> int: ...
+
+@final
+class EvalAdapter:
+    """No adaptation: the network in eval mode (``observe`` only checks its input)."""
+
+    def __new__(cls, model: MaskedMlp) -> EvalAdapter: ...
+    def observe(self, x: _ArrayLike, z: _ArrayLike) -> None: ...
+    def predict(self, x: _ArrayLike) -> _F32: ...
+    def jacobian(self, x: _ArrayLike) -> _F32: ...
+    def reset(self) -> None: ...
+    @property
+    def model(self) -> MaskedMlp: ...
+
+@final
+class GdAdapter:
+    """Online gradient descent on a copy of the network over a window of observations."""
+
+    def __new__(
+        cls,
+        model: MaskedMlp,
+        *,
+        lr: float = 1e-3,
+        steps: int = 1,
+        window: int = 16,
+        optimizer: Literal["adam", "sgd"] = "adam",
+        layers: Literal["all", "last"] = "all",
+    ) -> GdAdapter: ...
+    def observe(self, x: _ArrayLike, z: _ArrayLike) -> None: ...
+    def predict(self, x: _ArrayLike) -> _F32: ...
+    def jacobian(self, x: _ArrayLike) -> _F32: ...
+    def reset(self) -> None: ...
+    @property
+    def model(self) -> MaskedMlp:
+        """A copy of the adapted network."""
+    @property
+    def lr(self) -> float: ...
+    @property
+    def steps(self) -> int: ...
+    @property
+    def window(self) -> int: ...
+    @property
+    def optimizer(self) -> str: ...
+    @property
+    def layers(self) -> str: ...
+
+@final
+class TrainReport:
+    """What a training run did: the mean loss of every epoch and the throughput."""
+
+    @property
+    def epoch_losses(self) -> list[float]: ...
+    @property
+    def samples_per_s(self) -> float: ...
+
+# progress(epoch, epochs, loss): called once per finished epoch (epoch counts from 1),
+# with the GIL reacquired; an exception it raises is re-raised when training ends.
+_Progress = Callable[[int, int, float], object]
+
+def init_mlp(
+    widths: Sequence[int],
+    *,
+    activation: _Activation = "relu",
+    dropout: float = 0.5,
+    mask_layers: _MaskLayers = "last",
+    seed: int = 0,
+) -> MaskedMlp: ...
+def train_multitask(
+    model: MaskedMlp,
+    x: _ArrayLike,
+    y: _ArrayLike,
+    *,
+    epochs: int = 100,
+    batch_size: int = 64,
+    lr: float = 1e-4,
+    seed: int = 0,
+    task_offsets: Sequence[int] | _ArrayLike | None = None,
+    progress: _Progress | None = None,
+) -> tuple[MaskedMlp, TrainReport]:
+    """Train a copy of ``model``; returns ``(trained, report)``, ``model`` is unchanged."""
+
+def train_reptile(
+    model: MaskedMlp,
+    x: _ArrayLike,
+    y: _ArrayLike,
+    *,
+    task_offsets: Sequence[int] | _ArrayLike,
+    epochs: int = 100,
+    batch_size: int = 64,
+    inner_lr: float = 0.02,
+    inner_epochs: int = 1,
+    outer_lr_start: float = 0.1,
+    outer_lr_end: float = 0.0,
+    seed: int = 0,
+    progress: _Progress | None = None,
+) -> tuple[MaskedMlp, TrainReport]:
+    """Train a copy of ``model``; returns ``(trained, report)``, ``model`` is unchanged."""
+
+def evaluate_mse(model: MaskedMlp, x: _ArrayLike, y: _ArrayLike) -> float: ...

@@ -166,6 +166,16 @@ impl PySmcdFilter {
         Ok(report.into())
     }
 
+    /// `step` under the name the adapters share (`EvalAdapter`, `GdAdapter`).
+    fn observe(
+        &mut self,
+        py: Python<'_>,
+        x: &Bound<'_, PyAny>,
+        z: &Bound<'_, PyAny>,
+    ) -> PyResult<PyStepReport> {
+        self.step(py, x, z)
+    }
+
     /// Step over a sequence: `xs` `(T, n_in)`, `zs` `(T, n_out)`, in one call. Returns
     /// the ESS of every step `(T,)`. The whole sequence is checked first, so bad input
     /// changes nothing; if a step fails on its likelihoods, the steps before it stay

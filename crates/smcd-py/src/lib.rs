@@ -14,10 +14,12 @@
 //! [`MaskedMlp`]: smcd_core::MaskedMlp
 //! [`SmcdFilter`]: smcd_core::SmcdFilter
 
+mod adapters;
 mod arrays;
 mod errors;
 mod filter;
 mod model;
+mod training;
 
 use pyo3::prelude::*;
 
@@ -28,6 +30,13 @@ fn smcd_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<model::PyMaskedMlp>()?;
     m.add_class::<filter::PySmcdFilter>()?;
     m.add_class::<filter::PyStepReport>()?;
+    m.add_class::<adapters::PyEvalAdapter>()?;
+    m.add_class::<adapters::PyGdAdapter>()?;
+    m.add_class::<training::PyTrainReport>()?;
+    m.add_function(wrap_pyfunction!(training::init_mlp, m)?)?;
+    m.add_function(wrap_pyfunction!(training::train_multitask, m)?)?;
+    m.add_function(wrap_pyfunction!(training::train_reptile, m)?)?;
+    m.add_function(wrap_pyfunction!(training::evaluate_mse, m)?)?;
     errors::register(m)?;
     Ok(())
 }

@@ -95,7 +95,7 @@ pub(crate) fn parse_mask_layers(obj: &Bound<'_, PyAny>) -> PyResult<MaskSpec> {
     Ok(MaskSpec::Layers(layers))
 }
 
-fn parse_activation(name: &str) -> PyResult<Activation> {
+pub(crate) fn parse_activation(name: &str) -> PyResult<Activation> {
     Activation::from_name(name).ok_or_else(|| {
         err(
             Kind::InvalidParameter,

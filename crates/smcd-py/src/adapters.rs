@@ -1,0 +1,306 @@
+//! `smcd.EvalAdapter` and `smcd.GdAdapter`: the baselines of the experiments, with the
+//! same `observe` / `predict` / `jacobian` shape as `SmcdFilter`.
+
+use std::sync::Arc;
+
+use numpy::PyArrayDyn;
+use pyo3::prelude::*;
+use smcd_core::{Adapter, EvalAdapter, GdAdapter, GdConfig, OptimizerKind, TrainableLayers};
+
+use crate::arrays::{self, Accept, exact, output, vector_or_batch};
+use crate::errors::{CoreResultExt, Kind, err};
+use crate::model::{PyMaskedMlp, f32_to_py};
+
+pub(crate) fn parse_optimizer(name: &str) -> PyResult<OptimizerKind> {
+    match name {
+        "adam" => Ok(OptimizerKind::Adam),
+        "sgd" => Ok(OptimizerKind::Sgd),
+        _ => Err(err(
+            Kind::InvalidParameter,
+            format!("optimizer: expected \"adam\" or \"sgd\", got {name:?}"),
+        )),
+    }
+}
+
+pub(crate) fn parse_layers(name: &str) -> PyResult<TrainableLayers> {
+    match name {
+        "all" => Ok(TrainableLayers::All),
+        "last" => Ok(TrainableLayers::Last),
+        _ => Err(err(
+            Kind::InvalidParameter,
+            format!("layers: expected \"all\" or \"last\", got {name:?}"),
+        )),
+    }
+}
+
+/// `GdConfig` from the keyword arguments shared by `GdAdapter` and the experiments.
+pub(crate) fn gd_config(
+    lr: f64,
+    steps: usize,
+    window: usize,
+    optimizer: &str,
+    layers: &str,
+) -> PyResult<GdConfig> {
+    Ok(GdConfig {
+        lr: lr as f32,
+        steps,
+        window,
+        optimizer: parse_optimizer(optimizer)?,
+        layers: parse_layers(layers)?,
+    })
+}
+
+/// `observe(x, z)` with `x` `(n_in,)`, `z` `(n_out,)`; the GIL is released.
+fn observe(
+    adapter: &mut dyn Adapter,
+    py: Python<'_>,
+    x: &Bound<'_, PyAny>,
+    z: &Bound<'_, PyAny>,
+) -> PyResult<()> {
+    let x = arrays::input(x, "x", Accept::Numbers)?;
+    let z = arrays::input(z, "z", Accept::Numbers)?;
+    exact(&x, "x", &[adapter.n_in()])?;
+    exact(&z, "z", &[adapter.n_out()])?;
+    py.detach(|| adapter.observe(&x.data, &z.data)).py()
+}
+
+/// `predict(x)`: `(n_in,)` → `(n_out,)`, `(B, n_in)` → `(B, n_out)`.
+fn predict<'py>(
+    adapter: &mut dyn Adapter,
+    py: Python<'py>,
+    x: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
+    let (n_in, n_out) = (adapter.n_in(), adapter.n_out());
+    let x = arrays::input(x, "x", Accept::Numbers)?;
+    let (batch, batched) = vector_or_batch(&x, "x", n_in)?;
+    let y = py
+        .detach(|| -> smcd_core::Result<Vec<f32>> {
+            let mut y = vec![0.0; batch * n_out];
+            for (xb, yb) in x.data.chunks_exact(n_in).zip(y.chunks_exact_mut(n_out)) {
+                adapter.predict_into(xb, yb)?;
+            }
+            Ok(y)
+        })
+        .py()?;
+    let shape = if batched {
+        vec![batch, n_out]
+    } else {
+        vec![n_out]
+    };
+    Ok(output(py, y, &shape))
+}
+
+/// `jacobian(x)`: `(n_in,)` → `(n_out, n_in)`, `(B, n_in)` → `(B, n_out, n_in)`.
+fn jacobian<'py>(
+    adapter: &mut dyn Adapter,
+    py: Python<'py>,
+    x: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
+    let (n_in, n_out) = (adapter.n_in(), adapter.n_out());
+    let x = arrays::input(x, "x", Accept::Numbers)?;
+    let (batch, batched) = vector_or_batch(&x, "x", n_in)?;
+    let jac = py
+        .detach(|| -> smcd_core::Result<Vec<f32>> {
+            let mut jac = vec![0.0; batch * n_out * n_in];
+            for (xb, jb) in x
+                .data
+                .chunks_exact(n_in)
+                .zip(jac.chunks_exact_mut(n_out * n_in))
+            {
+                adapter.jacobian_into(xb, jb)?;
+            }
+            Ok(jac)
+        })
+        .py()?;
+    let shape = if batched {
+        vec![batch, n_out, n_in]
+    } else {
+        vec![n_out, n_in]
+    };
+    Ok(output(py, jac, &shape))
+}
+
+/// No adaptation: the network in eval mode (no dropout masks).
+///
+/// `observe` only checks its input (shape and finiteness); `predict` and `jacobian` are
+/// `model.forward(x)` and `model.jacobian(x)`. The baseline "None" of the experiments.
+#[pyclass(name = "EvalAdapter", module = "smcd._smcd")]
+#[derive(Debug)]
+pub struct PyEvalAdapter {
+    model: Arc<smcd_core::MaskedMlp>,
+    inner: EvalAdapter,
+}
+
+#[pymethods]
+impl PyEvalAdapter {
+    #[new]
+    fn new(model: &PyMaskedMlp) -> Self {
+        PyEvalAdapter {
+            model: Arc::clone(&model.inner),
+            inner: EvalAdapter::new(Arc::clone(&model.inner)),
+        }
+    }
+
+    /// Check one observation: `x` `(n_in,)`, `z` `(n_out,)`. Nothing adapts.
+    fn observe(
+        &mut self,
+        py: Python<'_>,
+        x: &Bound<'_, PyAny>,
+        z: &Bound<'_, PyAny>,
+    ) -> PyResult<()> {
+        observe(&mut self.inner, py, x, z)
+    }
+
+    /// Eval-mode prediction: `(n_in,)` → `(n_out,)`, `(B, n_in)` → `(B, n_out)`.
+    fn predict<'py>(
+        &mut self,
+        py: Python<'py>,
+        x: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
+        predict(&mut self.inner, py, x)
+    }
+
+    /// Eval-mode input Jacobian: `(n_in,)` → `(n_out, n_in)`, `(B, n_in)` → `(B, n_out, n_in)`.
+    fn jacobian<'py>(
+        &mut self,
+        py: Python<'py>,
+        x: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
+        jacobian(&mut self.inner, py, x)
+    }
+
+    /// Nothing to reset.
+    fn reset(&mut self) -> PyResult<()> {
+        self.inner.reset().py()
+    }
+
+    /// The network.
+    #[getter]
+    fn model(&self) -> PyMaskedMlp {
+        PyMaskedMlp {
+            inner: Arc::clone(&self.model),
+        }
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "EvalAdapter(n_in={}, n_out={})",
+            self.model.n_in(),
+            self.model.n_out()
+        )
+    }
+}
+
+/// Online gradient descent on a copy of the network.
+///
+/// Each `observe(x, z)` stores the pair in a ring buffer of the last `window`
+/// observations and takes `steps` optimiser steps (`"adam"` or `"sgd"`, learning rate
+/// `lr`) on the eval-mode MSE over the buffer, updating every layer (`layers="all"`) or
+/// the output layer only (`"last"`). `reset()` restores the initial network. Bad input
+/// raises before anything changes.
+#[pyclass(name = "GdAdapter", module = "smcd._smcd")]
+#[derive(Debug)]
+pub struct PyGdAdapter {
+    inner: GdAdapter,
+    config: GdConfig,
+}
+
+#[pymethods]
+impl PyGdAdapter {
+    #[new]
+    #[pyo3(signature = (model, *, lr = 1e-3, steps = 1, window = 16, optimizer = "adam", layers = "all"))]
+    fn new(
+        model: &PyMaskedMlp,
+        lr: f64,
+        steps: usize,
+        window: usize,
+        optimizer: &str,
+        layers: &str,
+    ) -> PyResult<Self> {
+        let config = gd_config(lr, steps, window, optimizer, layers)?;
+        let inner = GdAdapter::new(Arc::clone(&model.inner), config.clone()).py()?;
+        Ok(PyGdAdapter { inner, config })
+    }
+
+    /// Observe `x` `(n_in,)`, `z` `(n_out,)` and take the gradient steps.
+    fn observe(
+        &mut self,
+        py: Python<'_>,
+        x: &Bound<'_, PyAny>,
+        z: &Bound<'_, PyAny>,
+    ) -> PyResult<()> {
+        observe(&mut self.inner, py, x, z)
+    }
+
+    /// Prediction of the adapted network: `(n_in,)` → `(n_out,)`, `(B, n_in)` → `(B, n_out)`.
+    fn predict<'py>(
+        &mut self,
+        py: Python<'py>,
+        x: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
+        predict(&mut self.inner, py, x)
+    }
+
+    /// Input Jacobian of the adapted network: `(n_in,)` → `(n_out, n_in)`,
+    /// `(B, n_in)` → `(B, n_out, n_in)`.
+    fn jacobian<'py>(
+        &mut self,
+        py: Python<'py>,
+        x: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
+        jacobian(&mut self.inner, py, x)
+    }
+
+    /// Restore the initial network, clear the buffer and the optimiser state.
+    fn reset(&mut self) -> PyResult<()> {
+        self.inner.reset().py()
+    }
+
+    /// A copy of the adapted network.
+    #[getter]
+    fn model(&self) -> PyMaskedMlp {
+        PyMaskedMlp::from_core(self.inner.model().clone())
+    }
+    /// Learning rate.
+    #[getter]
+    fn lr(&self) -> f64 {
+        f32_to_py(self.config.lr)
+    }
+    /// Optimiser steps per observation.
+    #[getter]
+    fn steps(&self) -> usize {
+        self.config.steps
+    }
+    /// Observations in the ring buffer.
+    #[getter]
+    fn window(&self) -> usize {
+        self.config.window
+    }
+    /// `"adam"` or `"sgd"`.
+    #[getter]
+    fn optimizer(&self) -> &'static str {
+        match self.config.optimizer {
+            OptimizerKind::Sgd => "sgd",
+            OptimizerKind::Adam => "adam",
+        }
+    }
+    /// `"all"` or `"last"`.
+    #[getter]
+    fn layers(&self) -> &'static str {
+        match self.config.layers {
+            TrainableLayers::Last => "last",
+            TrainableLayers::All => "all",
+        }
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "GdAdapter(lr={}, steps={}, window={}, optimizer={:?}, layers={:?})",
+            self.lr(),
+            self.steps(),
+            self.window(),
+            self.optimizer(),
+            self.layers()
+        )
+    }
+}

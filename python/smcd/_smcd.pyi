@@ -2,7 +2,7 @@
 
 import os
 from collections.abc import Callable, Sequence
-from typing import Any, ClassVar, Literal, final
+from typing import Any, ClassVar, Literal, TypedDict, final
 
 import numpy as np
 import numpy.typing as npt
@@ -275,3 +275,84 @@ def train_reptile(
     """Train a copy of ``model``; returns ``(trained, report)``, ``model`` is unchanged."""
 
 def evaluate_mse(model: MaskedMlp, x: _ArrayLike, y: _ArrayLike) -> float: ...
+
+# The two-link arm (re-exported by ``smcd.two_link`` under the names without ``_two_link_``).
+
+class _Trajectory(TypedDict):
+    l1: float
+    l2: float
+    q: _F32
+    obs: _F32
+    truth: _F32
+
+class _LookaheadCell(TypedDict):
+    method: str
+    burn_in: int
+    lookahead: int
+    mse: float
+    mse_std: float
+
+class _ControlStats(TypedDict):
+    mean: _F64
+    std: _F64
+
+_Resampling = Literal["systematic", "stratified", "multinomial", "residual"]
+
+def _two_link_end_effector(q: _ArrayLike, l1: float = 1.0, l2: float = 1.0) -> _F64: ...
+def _two_link_jacobian(q: _ArrayLike, l1: float = 1.0, l2: float = 1.0) -> _F64: ...
+def _two_link_babbling(
+    n_tasks: int,
+    episodes: int,
+    steps: int,
+    *,
+    seed: int = 0,
+    step_std: float = 1.0,
+    obs_noise_std: float = 0.001,
+) -> tuple[_F32, _F32, npt.NDArray[np.int64]]: ...
+def _two_link_heldout_trajectory(
+    seed: int, index: int, steps: int, *, step_std: float = 1.0, obs_noise_std: float = 0.001
+) -> _Trajectory: ...
+def _two_link_lookahead_grid(
+    multitask: MaskedMlp,
+    reptile: MaskedMlp,
+    *,
+    n_tasks: int = 100,
+    burn_in: Sequence[int] = ...,
+    lookahead: Sequence[int] = ...,
+    seed: int = 1,
+    n_particles: int = 100,
+    flip_prob: float = 0.01,
+    sigma_obs: float | Sequence[float] = ...,
+    resampling: _Resampling = "systematic",
+    ess_threshold: float = 1.0,
+    filter_seed: int = 0,
+    gd_lr: float = 1e-3,
+    gd_steps: int = 1,
+    gd_window: int = 16,
+    gd_optimizer: Literal["adam", "sgd"] = "adam",
+    gd_layers: Literal["all", "last"] = "all",
+) -> list[_LookaheadCell]:
+    """Defaults: ``burn_in=[0, 5, 10, 20]``, ``lookahead=[1, 5, 10, 20]``, ``sigma_obs=0.05``."""
+
+def _two_link_control_experiment(
+    multitask: MaskedMlp,
+    reptile: MaskedMlp,
+    *,
+    repetitions: int = 1000,
+    seed: int = 2,
+    n_steps: int = 101,
+    n_particles: int = 100,
+    flip_prob: float = 0.01,
+    sigma_obs: float | Sequence[float] = ...,
+    resampling: _Resampling = "systematic",
+    ess_threshold: float = 1.0,
+    filter_seed: int = 0,
+    gd_lr: float = 1e-3,
+    gd_steps: int = 1,
+    gd_window: int = 16,
+    gd_optimizer: Literal["adam", "sgd"] = "adam",
+    gd_layers: Literal["all", "last"] = "all",
+    pf_particles: int = 200,
+    pf_walk_std: float = 0.02,
+) -> dict[str, _ControlStats]:
+    """Defaults: ``sigma_obs=0.05``."""

@@ -92,6 +92,21 @@ pub(crate) fn input(obj: &Bound<'_, PyAny>, what: &str, accept: Accept) -> PyRes
     Ok(Input { data, shape })
 }
 
+/// Copy `obj` as float64 (for the kinematics, which run in f64): floats and integers.
+pub(crate) fn input_f64(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<(Vec<f64>, Vec<usize>)> {
+    if let Ok(arr) = obj.cast::<PyArrayDyn<f64>>() {
+        return copy_out(arr);
+    }
+    let x = input(obj, what, Accept::Numbers)?;
+    // Re-read through numpy at float64 so float64 input keeps its precision.
+    let np = numpy(obj.py())?;
+    let converted = np.call_method1("asarray", (obj, np.getattr("float64")?))?;
+    match converted.cast::<PyArrayDyn<f64>>() {
+        Ok(arr) => copy_out(arr),
+        Err(_) => Ok((x.data.into_iter().map(f64::from).collect(), x.shape)),
+    }
+}
+
 /// A shape error naming what was expected and what was given.
 pub(crate) fn shape_error(what: &str, expected: &str, got: &[usize]) -> PyErr {
     err(

@@ -64,7 +64,7 @@ impl From<SigmaArg> for SigmaObs {
     }
 }
 
-fn parse_resampling(name: &str) -> PyResult<Resampling> {
+pub(crate) fn parse_resampling(name: &str) -> PyResult<Resampling> {
     Resampling::from_name(name).ok_or_else(|| {
         err(
             Kind::InvalidParameter,

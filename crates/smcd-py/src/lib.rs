@@ -20,6 +20,7 @@ mod errors;
 mod filter;
 mod model;
 mod training;
+mod two_link;
 
 use pyo3::prelude::*;
 
@@ -37,6 +38,7 @@ fn smcd_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(training::train_multitask, m)?)?;
     m.add_function(wrap_pyfunction!(training::train_reptile, m)?)?;
     m.add_function(wrap_pyfunction!(training::evaluate_mse, m)?)?;
+    two_link::register(m)?;
     errors::register(m)?;
     Ok(())
 }

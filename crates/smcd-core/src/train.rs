@@ -1,9 +1,9 @@
 //! Training a dropout MLP in Rust: multi-task (pooled) minibatch Adam and Reptile.
 //!
-//! Both are deterministic under a seed for any number of threads: the large matrix
-//! products of a minibatch run in parallel over fixed blocks of rows (each result entry is
-//! computed the same way whatever the pool), and dropout masks and shuffles come from
-//! streams keyed by `(seed, epoch, batch)`.
+//! Both are deterministic under a seed for any number of threads: each minibatch is split
+//! into two halves fixed by its size whose gradients are computed in parallel and combined
+//! in a fixed order, the large matrix products run over fixed blocks of rows, and dropout
+//! masks and shuffles come from streams keyed by `(seed, epoch, batch)`.
 
 use serde::{Deserialize, Serialize};
 
@@ -219,7 +219,8 @@ struct Trainer {
     bx: Vec<f32>,
     by: Vec<f32>,
     masks: Vec<f32>,
-    ws: Workspace,
+    /// Two fixed halves of every minibatch, one rayon task each.
+    halves: [(Workspace, Gradients); 2],
     grads: Gradients,
 }
 
@@ -229,13 +230,18 @@ impl Trainer {
             bx: vec![0.0; batch * model.n_in()],
             by: vec![0.0; batch * model.n_out()],
             masks: vec![0.0; batch * model.mask_dim()],
-            ws: Workspace::default(),
+            halves: [
+                (Workspace::default(), Gradients::zeros_like(model)),
+                (Workspace::default(), Gradients::zeros_like(model)),
+            ],
             grads: Gradients::zeros_like(model),
         }
     }
 
     /// Gather samples `idx` of `data`, draw dropout masks from `rng`, and compute the mean
-    /// loss and its gradient into `self.grads`.
+    /// loss and its gradient into `self.grads`. The minibatch is split into two halves
+    /// fixed by its size (never by the thread count) whose gradients are computed in
+    /// parallel and combined by their sizes.
     fn batch_grad(
         &mut self,
         model: &MaskedMlp,
@@ -251,20 +257,61 @@ impl Trainer {
                 .copy_from_slice(&data.y[i * n_out..(i + 1) * n_out]);
         }
         fill_dropout(&mut self.masks[..b * d], model.dropout(), rng);
-        let mask = if d == 0 {
-            Mask::Eval
-        } else {
-            Mask::PerSample(&self.masks[..b * d])
+        let h0 = b.div_ceil(2);
+        let (bx, by, masks) = (&self.bx, &self.by, &self.masks);
+        let half = |lo: usize, hi: usize, ws: &mut Workspace, g: &mut Gradients| -> Result<f32> {
+            let mask = if d == 0 {
+                Mask::Eval
+            } else {
+                Mask::PerSample(&masks[lo * d..hi * d])
+            };
+            model.loss_and_grad(
+                &bx[lo * n_in..hi * n_in],
+                &by[lo * n_out..hi * n_out],
+                hi - lo,
+                mask,
+                g,
+                ws,
+            )
         };
-        let loss = model.loss_and_grad(
-            &self.bx[..b * n_in],
-            &self.by[..b * n_out],
-            b,
-            mask,
-            &mut self.grads,
-            &mut self.ws,
-        )?;
-        Ok(loss)
+        let [(ws0, g0), (ws1, g1)] = &mut self.halves;
+        if h0 == b {
+            let loss = half(0, b, ws0, g0)?;
+            std::mem::swap(&mut self.grads, g0);
+            return Ok(loss);
+        }
+        #[cfg(feature = "parallel")]
+        let (l0, l1) = rayon::join(|| half(0, h0, ws0, g0), || half(h0, b, ws1, g1));
+        #[cfg(not(feature = "parallel"))]
+        let (l0, l1) = (half(0, h0, ws0, g0), half(h0, b, ws1, g1));
+        let (w0, w1) = (h0 as f32 / b as f32, (b - h0) as f32 / b as f32);
+        combine(&mut self.grads, g0, w0, g1, w1);
+        Ok(w0 * l0? + w1 * l1?)
+    }
+}
+
+/// `dst = wa · a + wb · b`, element-wise (in parallel for large tensors).
+fn combine(dst: &mut Gradients, a: &Gradients, wa: f32, b: &Gradients, wb: f32) {
+    let pairs = dst
+        .weights
+        .iter_mut()
+        .zip(a.weights.iter().zip(&b.weights))
+        .chain(dst.biases.iter_mut().zip(a.biases.iter().zip(&b.biases)));
+    for (d, (x, y)) in pairs {
+        let f = |d: &mut [f32], x: &[f32], y: &[f32]| {
+            for ((d, &x), &y) in d.iter_mut().zip(x).zip(y) {
+                *d = wa * x + wb * y;
+            }
+        };
+        #[cfg(feature = "parallel")]
+        if d.len() > 1 << 15 {
+            use rayon::prelude::*;
+            d.par_chunks_mut(1 << 14)
+                .zip(x.par_chunks(1 << 14).zip(y.par_chunks(1 << 14)))
+                .for_each(|(d, (x, y))| f(d, x, y));
+            continue;
+        }
+        f(d, x, y);
     }
 }
 

@@ -10,7 +10,7 @@ are the inputs and observations. In the same run it times
 - `SmcdFilter.step` called from Python once per step (what a Python control loop does),
 - `SmcdFilter.run` over the timed steps, per step (the loop inside Rust; a mean, not a median),
 - the peers named by --peers (`smcd_peers.py --impl ...`, in their own interpreter),
-- `smcd bench --json` (the Rust CLI, same workload with its own random weights),
+- `smcd bench --json --weights` (the Rust CLI on the same weights, saved to a file),
 
 and prints the medians and the ratios. Usage, from the repository root:
 
@@ -26,6 +26,7 @@ import os
 import re
 import statistics
 import subprocess
+import tempfile
 import sys
 import time
 from pathlib import Path
@@ -83,9 +84,15 @@ def time_peer(python: str, script: Path, impl: str, n: int, d: int, masked: str,
 
 
 def time_rust(binary: Path, n: int, d: int, masked: str, steps: int, threads: int) -> float:
-    cmd = [str(binary), "bench", "--json", "--particles", str(n), "--hidden", str(d), "--masked", masked]
-    cmd += ["--steps", str(steps), "--threads", str(threads)]
-    out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
+    """`smcd bench` on the same (peer) weights as the Python timing, saved to a file."""
+    ws, bs = peer_weights(2, d, 2)
+    model = smcd.MaskedMlp(ws, bs, dropout=0.5, mask_layers="all" if masked == "all" else "last")
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "peer.safetensors"
+        model.save(path)
+        cmd = [str(binary), "bench", "--json", "--particles", str(n), "--hidden", str(d), "--masked", masked]
+        cmd += ["--steps", str(steps), "--threads", str(threads), "--weights", str(path)]
+        out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
     return float(json.loads(out)["median_step_ms"])
 
 

@@ -58,7 +58,19 @@ struct Timings {
 
 fn measure(args: &BenchArgs, threads: usize) -> Result<Timings> {
     let (n, d) = (args.particles, args.hidden);
-    let model = peer_model(d, args.masked, args.seed)?;
+    let model = match &args.weights {
+        Some(path) => MaskedMlp::load(path)
+            .with_context(|| format!("loading --weights {}", path.display()))?,
+        None => peer_model(d, args.masked, args.seed)?,
+    };
+    let d = model.layers()[0].n_out();
+    if model.n_in() != 2 || model.n_out() != 2 {
+        bail!(
+            "--weights must be a 2-input, 2-output network (the peer workload), got {} -> {}",
+            model.n_in(),
+            model.n_out()
+        );
+    }
     let config = FilterConfig {
         n_particles: n,
         flip_prob: 0.01,

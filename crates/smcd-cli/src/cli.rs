@@ -93,6 +93,11 @@ pub struct BenchArgs {
     /// The Python interpreter for the peers.
     #[arg(long, default_value = "python3")]
     pub python: String,
+    /// Use this model (safetensors) instead of drawing the peers' network; its widths
+    /// and mask layout replace `--hidden` and `--masked` (so Python and Rust can be timed
+    /// on the same weights).
+    #[arg(long)]
+    pub weights: Option<std::path::PathBuf>,
     /// Print one JSON object instead of a table.
     #[arg(long)]
     pub json: bool,

@@ -7,7 +7,7 @@ use numpy::PyArrayDyn;
 use pyo3::prelude::*;
 use smcd_core::{Adapter, EvalAdapter, GdAdapter, GdConfig, OptimizerKind, TrainableLayers};
 
-use crate::arrays::{self, Accept, exact, output, vector_or_batch};
+use crate::arrays::{self, Accept, exact};
 use crate::errors::{CoreResultExt, Kind, err};
 use crate::model::{PyMaskedMlp, f32_to_py};
 
@@ -72,22 +72,9 @@ fn predict<'py>(
 ) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
     let (n_in, n_out) = (adapter.n_in(), adapter.n_out());
     let x = arrays::input(x, "x", Accept::Numbers)?;
-    let (batch, batched) = vector_or_batch(&x, "x", n_in)?;
-    let y = py
-        .detach(|| -> smcd_core::Result<Vec<f32>> {
-            let mut y = vec![0.0; batch * n_out];
-            for (xb, yb) in x.data.chunks_exact(n_in).zip(y.chunks_exact_mut(n_out)) {
-                adapter.predict_into(xb, yb)?;
-            }
-            Ok(y)
-        })
-        .py()?;
-    let shape = if batched {
-        vec![batch, n_out]
-    } else {
-        vec![n_out]
-    };
-    Ok(output(py, y, &shape))
+    arrays::map_rows(py, &x, n_in, &[n_out], |_, xb, yb| {
+        adapter.predict_into(xb, yb)
+    })
 }
 
 /// `jacobian(x)`: `(n_in,)` → `(n_out, n_in)`, `(B, n_in)` → `(B, n_out, n_in)`.
@@ -98,26 +85,9 @@ fn jacobian<'py>(
 ) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
     let (n_in, n_out) = (adapter.n_in(), adapter.n_out());
     let x = arrays::input(x, "x", Accept::Numbers)?;
-    let (batch, batched) = vector_or_batch(&x, "x", n_in)?;
-    let jac = py
-        .detach(|| -> smcd_core::Result<Vec<f32>> {
-            let mut jac = vec![0.0; batch * n_out * n_in];
-            for (xb, jb) in x
-                .data
-                .chunks_exact(n_in)
-                .zip(jac.chunks_exact_mut(n_out * n_in))
-            {
-                adapter.jacobian_into(xb, jb)?;
-            }
-            Ok(jac)
-        })
-        .py()?;
-    let shape = if batched {
-        vec![batch, n_out, n_in]
-    } else {
-        vec![n_out, n_in]
-    };
-    Ok(output(py, jac, &shape))
+    arrays::map_rows(py, &x, n_in, &[n_out, n_in], |_, xb, jb| {
+        adapter.jacobian_into(xb, jb)
+    })
 }
 
 /// No adaptation: the network in eval mode (no dropout masks).

@@ -133,6 +133,42 @@ pub(crate) fn exact(x: &Input, what: &str, shape: &[usize]) -> PyResult<()> {
     }
 }
 
+/// Apply `f(row index, input row, output row)` to every row of an `(n_in,)` or
+/// `(B, n_in)` input with the GIL released; each row's output has `row_shape`, and the
+/// result is `row_shape` or `(B, *row_shape)` accordingly. The one place that batches a
+/// per-input Rust call (predictions, Jacobians) for Python.
+pub(crate) fn map_rows<'py>(
+    py: Python<'py>,
+    x: &Input,
+    n_in: usize,
+    row_shape: &[usize],
+    mut f: impl FnMut(usize, &[f32], &mut [f32]) -> smcd_core::Result<()> + Send,
+) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
+    use crate::errors::CoreResultExt;
+    let (batch, batched) = vector_or_batch(x, "x", n_in)?;
+    let per_row: usize = row_shape.iter().product();
+    let out = py
+        .detach(|| -> smcd_core::Result<Vec<f32>> {
+            let mut out = vec![0.0; batch * per_row];
+            for (b, (xb, ob)) in x
+                .data
+                .chunks_exact(n_in)
+                .zip(out.chunks_exact_mut(per_row))
+                .enumerate()
+            {
+                f(b, xb, ob)?;
+            }
+            Ok(out)
+        })
+        .py()?;
+    let mut shape = Vec::with_capacity(row_shape.len() + 1);
+    if batched {
+        shape.push(batch);
+    }
+    shape.extend_from_slice(row_shape);
+    Ok(output(py, out, &shape))
+}
+
 /// A new array of `shape` owning `data`.
 pub(crate) fn output<'py, T: Element>(
     py: Python<'py>,

@@ -291,27 +291,10 @@ impl PySmcdFilter {
     ) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
         let (n_in, n_out) = (self.n_in(), self.n_out());
         let x = arrays::input(x, "x", Accept::Numbers)?;
-        let (batch, batched) = vector_or_batch(&x, "x", n_in)?;
         let filter = &mut self.inner;
-        let jac = py
-            .detach(|| -> smcd_core::Result<Vec<f32>> {
-                let mut jac = vec![0.0; batch * n_out * n_in];
-                for (xb, jb) in x
-                    .data
-                    .chunks_exact(n_in)
-                    .zip(jac.chunks_exact_mut(n_out * n_in))
-                {
-                    filter.jacobian_into(xb, jb)?;
-                }
-                Ok(jac)
-            })
-            .py()?;
-        let shape = if batched {
-            vec![batch, n_out, n_in]
-        } else {
-            vec![n_out, n_in]
-        };
-        Ok(output(py, jac, &shape))
+        arrays::map_rows(py, &x, n_in, &[n_out, n_in], |_, xb, jb| {
+            filter.jacobian_into(xb, jb)
+        })
     }
 
     /// The MMSE mask `sum_i w_i m_i` of the last step's weighting, `(mask_dim,)` float32.

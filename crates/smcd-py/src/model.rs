@@ -276,31 +276,14 @@ impl PyMaskedMlp {
         let x = arrays::input(x, "x", Accept::Numbers)?;
         let (batch, batched) = vector_or_batch(&x, "x", n_in)?;
         let mask = mask_arg(mask, d, batch, batched)?;
-        let jac = py
-            .detach(|| -> smcd_core::Result<Vec<f32>> {
-                let mut jac = vec![0.0; batch * n_out * n_in];
-                let mut ws = Workspace::default();
-                for (b, (xb, jb)) in x
-                    .data
-                    .chunks_exact(n_in)
-                    .zip(jac.chunks_exact_mut(n_out * n_in))
-                    .enumerate()
-                {
-                    let m = match &mask {
-                        MaskArg::PerSample(m) => Mask::Shared(&m[b * d..(b + 1) * d]),
-                        other => other.as_mask(),
-                    };
-                    model.input_jacobian_into(xb, m, jb, &mut ws)?;
-                }
-                Ok(jac)
-            })
-            .py()?;
-        let shape = if batched {
-            vec![batch, n_out, n_in]
-        } else {
-            vec![n_out, n_in]
-        };
-        Ok(output(py, jac, &shape))
+        let mut ws = Workspace::default();
+        arrays::map_rows(py, &x, n_in, &[n_out, n_in], |b, xb, jb| {
+            let m = match &mask {
+                MaskArg::PerSample(m) => Mask::Shared(&m[b * d..(b + 1) * d]),
+                other => other.as_mask(),
+            };
+            model.input_jacobian_into(xb, m, jb, &mut ws)
+        })
     }
 
     /// Mask dimension `D` (the summed width of the masked activations).

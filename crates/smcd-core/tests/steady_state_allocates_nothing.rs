@@ -2,7 +2,9 @@
 //! (with predictions and Jacobians, as a control loop makes them), on a multi-threaded
 //! pool and single-threaded, for both mask layouts. Only the threads of the pool under test
 //! are counted: other threads of the test process (another pool's workers starting up or
-//! exiting, the harness) allocate on their own schedule.
+//! exiting, the harness) allocate on their own schedule. A thread's first matrix product
+//! allocates faer's thread-local packing buffer once; the pool's workers make one before
+//! counting starts, as a long-running control loop's threads would have.
 
 mod common;
 
@@ -11,7 +13,7 @@ use std::cell::Cell;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 use common::{normals, random_model};
-use smcd_core::{Activation, FilterConfig, MaskSpec, PredictMode, SmcdFilter};
+use smcd_core::{Activation, FilterConfig, Mask, MaskSpec, PredictMode, SmcdFilter};
 
 struct Counting;
 
@@ -49,8 +51,14 @@ unsafe impl GlobalAlloc for Counting {
 static GLOBAL: Counting = Counting;
 
 fn count_allocations(pool: &rayon::ThreadPool, spec: MaskSpec) -> usize {
-    // Every worker has started (it runs this) and is marked as counted.
-    pool.broadcast(|_| IN_TEST_POOL.with(|c| c.set(true)));
+    // Every worker has started (it runs this), has made one matrix product (a thread's
+    // first one allocates faer's thread-local packing buffer, once per thread) and is
+    // marked as counted.
+    pool.broadcast(|_| {
+        let m = random_model(1, &[2, 128, 128, 2], MaskSpec::All, 0.5, Activation::Relu);
+        std::hint::black_box(m.forward(&normals(3, 2 * 256), 256, Mask::Eval).unwrap());
+        IN_TEST_POOL.with(|c| c.set(true));
+    });
     let n = pool.install(|| {
         let model = random_model(9, &[2, 128, 128, 2], spec, 0.5, Activation::Relu);
         let cfg = FilterConfig {

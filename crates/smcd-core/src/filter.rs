@@ -854,10 +854,11 @@ where
 }
 
 /// Run `work(chunk index, rows of the chunk)` over chunks of `CHUNK` items of `stride`
-/// values each.
-fn for_each_chunk1<F>(out: &mut [f32], stride: usize, work: F)
+/// values each, in parallel when there is more than one chunk.
+fn for_each_chunk1<T, F>(out: &mut [T], stride: usize, work: F)
 where
-    F: Fn(usize, &mut [f32]) + Sync,
+    T: Send,
+    F: Fn(usize, &mut [T]) + Sync,
 {
     #[cfg(feature = "parallel")]
     {
@@ -875,25 +876,12 @@ where
 }
 
 fn copy_ancestors(src: &[u64], dst: &mut [u64], ancestors: &[usize], wp: usize) {
-    let copy = |c: usize, dst: &mut [u64]| {
+    for_each_chunk1(dst, wp, |c: usize, dst: &mut [u64]| {
         for (k, words) in dst.chunks_exact_mut(wp).enumerate() {
             let a = ancestors[c * CHUNK + k];
             words.copy_from_slice(&src[a * wp..(a + 1) * wp]);
         }
-    };
-    #[cfg(feature = "parallel")]
-    {
-        use rayon::prelude::*;
-        if dst.len() > CHUNK * wp {
-            dst.par_chunks_mut(CHUNK * wp)
-                .enumerate()
-                .for_each(|(c, d)| copy(c, d));
-            return;
-        }
-    }
-    for (c, d) in dst.chunks_mut(CHUNK * wp).enumerate() {
-        copy(c, d);
-    }
+    });
 }
 
 /// Flip each of the first `d` bits independently with probability `q`, visiting only the

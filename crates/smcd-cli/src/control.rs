@@ -50,13 +50,7 @@ pub struct ControlOutput {
 impl ControlOutput {
     /// Method labels in their order.
     pub fn methods(&self) -> Vec<String> {
-        let mut v: Vec<String> = Vec::new();
-        for r in &self.results {
-            if !v.contains(&r.method) {
-                v.push(r.method.clone());
-            }
-        }
-        v
+        crate::methods::labels_in_order(self.results.iter().map(|r| r.method.as_str()))
     }
 
     /// The rows of one method, in step order.

@@ -210,6 +210,17 @@ pub fn command_line() -> String {
     std::env::args().collect::<Vec<_>>().join(" ")
 }
 
+/// The distinct labels of `labels`, in order of first appearance.
+pub fn labels_in_order<'a>(labels: impl Iterator<Item = &'a str>) -> Vec<String> {
+    let mut v: Vec<String> = Vec::new();
+    for label in labels {
+        if !v.iter().any(|m| m == label) {
+            v.push(label.to_string());
+        }
+    }
+    v
+}
+
 #[cfg(test)]
 mod tests {
     use super::slug;

@@ -39,13 +39,7 @@ pub struct PredictOutput {
 impl PredictOutput {
     /// Method labels in their order.
     pub fn methods(&self) -> Vec<String> {
-        let mut v: Vec<String> = Vec::new();
-        for r in &self.results {
-            if !v.contains(&r.method) {
-                v.push(r.method.clone());
-            }
-        }
-        v
+        crate::methods::labels_in_order(self.results.iter().map(|r| r.method.as_str()))
     }
 
     /// The cell for `(method, BS, LS)`.

@@ -21,7 +21,9 @@
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 
-use crate::kernels::{bias_relu_mask, dot, rows_dot_par, unpack_bits};
+use crate::kernels::{
+    PanelScratch, bias_relu_mask, dot, pack_panels, panel_dot_par, rows_dot_par, unpack_bits,
+};
 use crate::mlp::{Activation, MaskedMlp, Workspace, grow};
 
 /// Per-thread scratch for one chunk of particles.
@@ -56,6 +58,11 @@ pub(crate) struct Engine {
     pub(crate) base_rows: usize,
     /// `W_{k0+1}` transposed: column `j` of the weight, contiguous.
     w_next_t: Vec<f32>,
+    /// For each prefix layer `1..=k0` (whose input is an activation, often half zero
+    /// after a ReLU), its weight in panels ([`pack_panels`]), so the prefix reads only
+    /// the live columns. Empty for layer 0.
+    prefix_t: Vec<Vec<f32>>,
+    panel_scratch: PanelScratch,
     /// Ping-pong buffers for the prefix: `[value | tangents]`, column-major.
     buf_a: Vec<f32>,
     buf_b: Vec<f32>,
@@ -69,15 +76,11 @@ pub(crate) struct Engine {
     /// `h_j / (1 - p)`, zero where `h_j = 0`.
     fold: Vec<f32>,
     active: Vec<u32>,
-    /// Active columns of `W_{k0+1}` scaled by `fold`, column-major `base_rows × active`.
+    /// Active columns of `W_{k0+1}` scaled by `fold`, column-major `base_rows × active`;
+    /// in the table case with few sets (no table), `fold_j W[o, j]` row-major instead.
     w_active: Vec<f32>,
     lut: Vec<f32>,
     lut_bits: usize,
-}
-
-#[inline]
-fn bit(words: &[u64], i: usize) -> bool {
-    (words[i >> 6] >> (i & 63)) & 1 == 1
 }
 
 impl Engine {
@@ -92,9 +95,20 @@ impl Engine {
                 w_next_t[j * n_next + o] = next.weight[o * w0 + j];
             }
         }
+        let prefix_t = (0..=k0)
+            .map(|l| {
+                let layer = &model.layers[l];
+                if l == 0 {
+                    return Vec::new();
+                }
+                pack_panels(&layer.weight, layer.n_out, layer.n_in)
+            })
+            .collect();
         let mw = model.max_width();
         Engine {
             k0,
+            prefix_t,
+            panel_scratch: PanelScratch::with_capacity(mw, mw, 4),
             w0,
             off0: first.offset,
             lut_case: k0 + 1 == model.layers.len() - 1,
@@ -147,15 +161,27 @@ impl Engine {
                 &self.buf_a[..layer.n_in * cols],
                 &mut self.buf_b[..layer.n_out * cols],
             );
-            rows_dot_par(
-                &layer.weight,
-                layer.n_out,
-                layer.n_in,
-                src,
-                cols,
-                dst,
-                &mut self.rows_scratch,
-            );
+            if l == 0 {
+                rows_dot_par(
+                    &layer.weight,
+                    layer.n_out,
+                    layer.n_in,
+                    src,
+                    cols,
+                    dst,
+                    &mut self.rows_scratch,
+                );
+            } else {
+                panel_dot_par(
+                    &self.prefix_t[l],
+                    layer.n_out,
+                    layer.n_in,
+                    src,
+                    cols,
+                    dst,
+                    &mut self.panel_scratch,
+                );
+            }
             let (value, tangents) = dst.split_at_mut(layer.n_out);
             for j in 0..layer.n_out {
                 let z = value[j] + layer.bias[j];
@@ -182,7 +208,21 @@ impl Engine {
             }
         }
         let n = self.base_rows;
-        if self.lut_case {
+        if self.lut_case && rows < LUT_MIN_SETS {
+            // Few sets to evaluate: no table, each set is `n` dot products with the folded
+            // weight `fold_j W[o, j]` (row-major, contiguous per output).
+            self.lut_bits = 0;
+            let next = &model.layers[self.k0 + 1];
+            for o in 0..n {
+                let (src, dst) = (
+                    &next.weight[o * self.w0..(o + 1) * self.w0],
+                    &mut self.w_active[o * self.w0..(o + 1) * self.w0],
+                );
+                for ((d, &w), &f) in dst.iter_mut().zip(src).zip(&self.fold) {
+                    *d = w * f;
+                }
+            }
+        } else if self.lut_case {
             // Table [group][pattern][out] of Σ_{bits b of pattern} fold_j W[:, j].
             self.lut_bits = if rows >= 256 { 8 } else { 4 };
             let bits = self.lut_bits;
@@ -228,6 +268,18 @@ impl Engine {
         s: &mut ChunkScratch,
     ) {
         let n = self.base_rows;
+        if self.lut_case && self.lut_bits == 0 {
+            let next = &model.layers[self.k0 + 1];
+            s.ensure(model, 1);
+            let m = &mut s.mbuf[..self.w0];
+            for (k, y) in dst.chunks_exact_mut(n).enumerate().take(count) {
+                unpack_bits(masks(k), self.off0, m);
+                for (o, v) in y.iter_mut().enumerate() {
+                    *v = next.bias[o] + dot(&self.w_active[o * self.w0..(o + 1) * self.w0], m);
+                }
+            }
+            return;
+        }
         if self.lut_case {
             let next = &model.layers[self.k0 + 1];
             let bits = self.lut_bits;
@@ -340,32 +392,19 @@ impl Engine {
         s.act_a = act;
     }
 
-    /// Add to a base column the effect of the bits of activation `k0` that differ
-    /// between `new` and `old` (a particle and its ancestor).
-    #[inline]
-    pub(crate) fn correct(&self, col: &mut [f32], new: &[u64], old: &[u64]) {
+    /// Add to a base column the effect of mask bit `pos` having just flipped to `on`:
+    /// `± fold_j W[:, j]` when the bit belongs to activation `k0` (nothing otherwise).
+    #[inline(always)]
+    pub(crate) fn correct_bit(&self, col: &mut [f32], pos: usize, on: bool) {
+        let Some(j) = pos.checked_sub(self.off0).filter(|&j| j < self.w0) else {
+            return;
+        };
+        // Branch-free: `fold_j` is zero for inactive units (adding ±0 changes nothing), and
+        // the sign comes from the bit, which is as likely on as off.
+        let f = f32::from_bits(self.fold[j].to_bits() ^ (u32::from(!on) << 31));
         let n = self.base_rows;
-        let (lo, hi) = (self.off0, self.off0 + self.w0);
-        for w in lo / 64..hi.div_ceil(64) {
-            let mut diff = new[w] ^ old[w];
-            while diff != 0 {
-                let b = diff.trailing_zeros() as usize;
-                diff &= diff - 1;
-                let pos = w * 64 + b;
-                if pos < lo || pos >= hi {
-                    continue;
-                }
-                let j = pos - lo;
-                let f = self.fold[j];
-                if f == 0.0 {
-                    continue;
-                }
-                let f = if bit(new, pos) { f } else { -f };
-                let src = &self.w_next_t[j * n..(j + 1) * n];
-                for (c, &w) in col.iter_mut().zip(src) {
-                    *c += f * w;
-                }
-            }
+        for (c, &w) in col.iter_mut().zip(&self.w_next_t[j * n..(j + 1) * n]) {
+            *c += f * w;
         }
     }
 
@@ -455,3 +494,6 @@ impl Engine {
         }
     }
 }
+
+/// Below this many mask sets to evaluate from scratch, the table case builds no table.
+const LUT_MIN_SETS: usize = 32;

@@ -9,7 +9,7 @@ use crate::error::{Error, Result, check_finite_f32, check_len};
 use crate::kernels::{accumulate_word, with_simd};
 use crate::mlp::{Mask, MaskedMlp, Workspace};
 use crate::resample::{Resampling, resample};
-use crate::rng::{Domain, Rng};
+use crate::rng::{Domain, Rng, ln_unit};
 
 /// Particles per work unit. Fixed, so that the particle batches handed to the matrix
 /// products (and hence every rounding) are the same whatever the number of threads.
@@ -149,16 +149,38 @@ pub struct StepReport {
     pub resampled: bool,
 }
 
-/// Bit-packed particle masks: particle `n` owns words `n·W .. (n+1)·W`.
+/// Bit-packed particle masks: row `r` is words `r·W .. (r+1)·W`. Particle `n` is row `n`,
+/// or row `index[n]` after a resampling, which records the ancestors instead of copying
+/// their masks (the next step's transition copies each particle's row anyway).
 #[derive(Debug, Clone)]
 struct MaskSet {
     words: Vec<u64>,
     words_per: usize,
+    index: Vec<u32>,
+    direct: bool,
 }
 
 impl MaskSet {
+    fn new(n: usize, words_per: usize) -> Self {
+        MaskSet {
+            words: vec![0; n * words_per],
+            words_per,
+            index: vec![0; n],
+            direct: true,
+        }
+    }
+
+    fn row(&self, r: usize) -> &[u64] {
+        &self.words[r * self.words_per..(r + 1) * self.words_per]
+    }
+
+    #[inline]
     fn particle(&self, n: usize) -> &[u64] {
-        &self.words[n * self.words_per..(n + 1) * self.words_per]
+        self.row(if self.direct {
+            n
+        } else {
+            self.index[n] as usize
+        })
     }
 }
 
@@ -257,6 +279,13 @@ pub struct SmcdFilter {
     last_resampled: bool,
     engine: Engine,
     slots: Vec<Mutex<ChunkScratch>>,
+    /// The flips of a step that shares work between families, chunk by chunk (`flip_cap`
+    /// entries per chunk, [`flip_entry`]); `flip_count[c]` is `u32::MAX` when chunk `c`
+    /// overflowed (then the mean rescans its masks).
+    flip_log: Vec<u64>,
+    flip_count: Vec<u32>,
+    flip_cap: usize,
+    mean_acc: Vec<f64>,
     predict_ws: Workspace,
     binarized: Vec<f32>,
 }
@@ -279,14 +308,8 @@ impl SmcdFilter {
             words_per,
             inv_var: vec![0.0; n_out],
             log_norm: 0.0,
-            front: MaskSet {
-                words: vec![0; n * words_per],
-                words_per,
-            },
-            back: MaskSet {
-                words: vec![0; n * words_per],
-                words_per,
-            },
+            front: MaskSet::new(n, words_per),
+            back: MaskSet::new(n, words_per),
             families: Families::new(n),
             log_w: vec![-(n as f64).ln(); n],
             new_log_w: vec![0.0; n],
@@ -304,6 +327,10 @@ impl SmcdFilter {
             last_resampled: false,
             engine,
             slots: Vec::new(),
+            flip_log: Vec::new(),
+            flip_count: vec![0; n.div_ceil(CHUNK)],
+            flip_cap: 0,
+            mean_acc: vec![0.0; words_per * 64],
             predict_ws: Workspace::default(),
             binarized: vec![0.0; d],
             model,
@@ -312,7 +339,25 @@ impl SmcdFilter {
         f.set_noise_constants();
         f.init_masks();
         f.ensure_slots();
+        f.ensure_flip_log();
         Ok(f)
+    }
+
+    /// Size the flip log for the current flip probability: room for the mean number of
+    /// flips per chunk plus eight standard deviations (overflow falls back to a rescan),
+    /// and none when `q > 1/8`, where sharing never pays ([`Engine::corrections_pay`]).
+    fn ensure_flip_log(&mut self) {
+        let q = self.config.flip_prob;
+        let cap = if q > 0.125 {
+            0
+        } else {
+            let mean = (CHUNK * self.d) as f64 * q;
+            ((mean + 8.0 * mean.sqrt()).ceil() as usize + 64).min(CHUNK * self.d)
+        };
+        if cap > self.flip_cap || self.flip_log.is_empty() {
+            self.flip_cap = self.flip_cap.max(cap);
+            self.flip_log = vec![0; self.flip_count.len() * self.flip_cap.max(1)];
+        }
     }
 
     fn set_noise_constants(&mut self) {
@@ -334,6 +379,7 @@ impl SmcdFilter {
         let keep = 1.0 - f64::from(self.model.dropout());
         let seed = self.config.seed;
         let init = self.config.init;
+        self.front.direct = true;
         for (n, words) in self.front.words.chunks_exact_mut(wp).enumerate() {
             words.fill(0);
             let mut rng = Rng::stream(seed, Domain::Init, 0, n as u64);
@@ -450,11 +496,9 @@ impl SmcdFilter {
     /// The particles as the last step weighted them (after the transition, before
     /// resampling): particle `n`'s packed mask words.
     pub fn step_mask_words(&self, n: usize) -> &[u64] {
-        if self.last_resampled {
-            self.back.particle(n)
-        } else {
-            self.front.particle(n)
-        }
+        // The step wrote its particles into the rows of what is now the front set,
+        // whether or not it resampled (a resampling only records the ancestors).
+        self.front.row(n)
     }
     /// The last step's normalised weights (before resampling).
     pub fn step_weights(&self) -> &[f64] {
@@ -478,6 +522,7 @@ impl SmcdFilter {
             masks.len(),
         )?;
         let (d, wp) = (self.d, self.words_per);
+        self.front.direct = true;
         for (words, row) in self
             .front
             .words
@@ -511,6 +556,7 @@ impl SmcdFilter {
             return Err(Error::InvalidFlipProb { value: flip_prob });
         }
         self.config.flip_prob = flip_prob;
+        self.ensure_flip_log();
         Ok(())
     }
 
@@ -518,7 +564,19 @@ impl SmcdFilter {
     ///
     /// On error (bad lengths, non-finite values, every likelihood non-finite) the filter
     /// is left exactly as it was.
+    ///
+    /// Called from outside a rayon pool (a plain thread, Python), the whole step runs on
+    /// one of the global pool's workers, so the caller hands over once per step rather
+    /// than once per parallel phase.
     pub fn step(&mut self, x: &[f32], z: &[f32]) -> Result<StepReport> {
+        #[cfg(feature = "parallel")]
+        if rayon::current_thread_index().is_none() && rayon::current_num_threads() > 1 {
+            return rayon::scope(|_| self.step_in_pool(x, z));
+        }
+        self.step_in_pool(x, z)
+    }
+
+    fn step_in_pool(&mut self, x: &[f32], z: &[f32]) -> Result<StepReport> {
         let model = Arc::clone(&self.model);
         check_len("input length (n_in)", model.n_in(), x.len())?;
         check_len("observation length (n_out)", model.n_out(), z.len())?;
@@ -551,38 +609,81 @@ impl SmcdFilter {
             let slot_of = &self.families.slot;
             let rows = engine.base_rows;
             let model = &*model;
-            let work = |c: usize, back: &mut [u64], preds: &mut [f32]| {
+            let work = |c: usize,
+                        back: &mut [u64],
+                        preds: &mut [f32],
+                        log: &mut [u64],
+                        n_logged: &mut [u32]| {
                 let first = c * CHUNK;
+                let mut logged = 0usize;
                 let count = back.len() / wp;
-                back.copy_from_slice(&front.words[first * wp..(first + count) * wp]);
                 for (k, words) in back.chunks_exact_mut(wp).enumerate() {
-                    flip_bits(words, d, q, seed, step, (first + k) as u64);
+                    words.copy_from_slice(front.particle(first + k));
                 }
-                let back: &[u64] = back;
-                let masks = |k: usize| &back[k * wp..(k + 1) * wp];
                 let mut s = lock_slot(slots);
                 s.ensure(model, count);
                 if use_families {
+                    // Each particle starts from its family's base (its ancestor's mask,
+                    // which it shares before the flips) and is corrected at every flip.
                     let s = &mut *s;
                     let dst: &mut [f32] = if engine.lut_case { preds } else { &mut s.act_a };
-                    for k in 0..count {
-                        let p = first + k;
-                        let slot = slot_of[p] as usize;
-                        let col = &mut dst[k * rows..(k + 1) * rows];
-                        col.copy_from_slice(&base[slot * rows..(slot + 1) * rows]);
-                        engine.correct(col, masks(k), front.particle(p));
-                    }
+                    with_simd(
+                        #[inline(always)]
+                        || {
+                            for (k, words) in back.chunks_exact_mut(wp).enumerate() {
+                                let p = first + k;
+                                let slot = slot_of[p] as usize;
+                                let col = &mut dst[k * rows..(k + 1) * rows];
+                                col.copy_from_slice(&base[slot * rows..(slot + 1) * rows]);
+                                flip_bits(words, d, q, seed, step, p as u64, |pos, on| {
+                                    engine.correct_bit(col, pos, on);
+                                    if let Some(e) = log.get_mut(logged) {
+                                        *e = flip_entry(k, pos, on);
+                                    }
+                                    logged += 1;
+                                });
+                            }
+                        },
+                    );
+                    n_logged[0] = if logged <= log.len() {
+                        logged as u32
+                    } else {
+                        u32::MAX
+                    };
                     if !engine.lut_case {
-                        engine.finish(model, masks, count, preds, s);
+                        let back: &[u64] = back;
+                        engine.finish(model, |k| &back[k * wp..(k + 1) * wp], count, preds, s);
                     }
-                } else if engine.lut_case {
+                    return;
+                }
+                with_simd(
+                    #[inline(always)]
+                    || {
+                        for (k, words) in back.chunks_exact_mut(wp).enumerate() {
+                            flip_bits(words, d, q, seed, step, (first + k) as u64, |_, _| {});
+                        }
+                    },
+                );
+                let back: &[u64] = back;
+                let masks = |k: usize| &back[k * wp..(k + 1) * wp];
+                if engine.lut_case {
                     engine.eval_base(model, masks, count, preds, &mut s);
                 } else {
                     engine.eval_base_into_act(model, masks, count, &mut s);
                     engine.finish(model, masks, count, preds, &mut s);
                 }
             };
-            for_each_chunk(&mut self.back.words, wp, &mut self.preds, n_out, work);
+            let log_cap = self.flip_cap.max(1);
+            for_each_chunk(
+                &mut self.back.words,
+                wp,
+                &mut self.preds,
+                n_out,
+                &mut self.flip_log,
+                log_cap,
+                &mut self.flip_count,
+                work,
+            );
         }
 
         // 3. Log-likelihoods and normalisation in log space.
@@ -602,12 +703,23 @@ impl SmcdFilter {
         if max == f64::NEG_INFINITY {
             return Err(Error::AllLikelihoodsNonFinite);
         }
-        let lse = log_sum_exp(&self.new_log_w);
+        // One exponential per particle: w_i = e^{l_i - max} / Σ e^{l_j - max}.
+        let lmax = self
+            .new_log_w
+            .iter()
+            .copied()
+            .fold(f64::NEG_INFINITY, f64::max);
+        let mut sum = 0.0;
+        for (w, &l) in self.weights.iter_mut().zip(&self.new_log_w) {
+            *w = (l - lmax).exp();
+            sum += *w;
+        }
+        let lse = lmax + sum.ln();
+        let inv = 1.0 / sum;
         let mut sum_sq = 0.0;
         for i in 0..n {
-            let lw = self.new_log_w[i] - lse;
-            self.log_w[i] = lw;
-            let w = lw.exp();
+            self.log_w[i] = self.new_log_w[i] - lse;
+            let w = self.weights[i] * inv;
             self.weights[i] = w;
             sum_sq += w * w;
         }
@@ -622,22 +734,27 @@ impl SmcdFilter {
             for (p, &w) in self.weights.iter().enumerate() {
                 fw[self.families.slot[p] as usize] += w;
             }
+            let flips = FlipLog {
+                entries: &self.flip_log,
+                counts: &self.flip_count,
+                cap: self.flip_cap.max(1),
+            };
             family_mask_mean(
                 &self.front,
                 &self.back,
                 &self.families,
+                &flips,
                 &self.weights,
                 d,
+                &mut self.mean_acc,
                 &mut self.mmse,
             );
         } else {
             weighted_mask_mean(&self.back, &self.weights, d, &mut self.mmse);
         }
         weighted_prediction(&self.preds, &self.weights, n_out, &mut self.mixture);
-        self.step_weights.copy_from_slice(&self.weights);
-        self.step_preds.copy_from_slice(&self.preds);
 
-        // 5. Resample (back → front through the ancestors) or keep (swap buffers).
+        // 5. Resample: only the ancestors are drawn (see `MaskSet`).
         let resampled = self.ess < self.config.ess_threshold * n as f64;
         if resampled {
             let mut rng = Rng::stream(seed, Domain::Resample, step, 0);
@@ -647,12 +764,25 @@ impl SmcdFilter {
                 &mut rng,
                 &mut self.ancestors,
             );
-            copy_ancestors(&self.back.words, &mut self.front.words, &self.ancestors, wp);
+        }
+        self.step_weights.copy_from_slice(&self.weights);
+        self.step_preds.copy_from_slice(&self.preds);
+
+        // The weighted particles (the back set) become the current ones: through their
+        // ancestors after a resampling, as they are otherwise.
+        self.back.direct = !resampled;
+        if resampled {
+            for (i, &a) in self.back.index.iter_mut().zip(&self.ancestors) {
+                *i = a as u32;
+            }
+        }
+        std::mem::swap(&mut self.front, &mut self.back);
+        self.back.direct = true;
+        if resampled {
             self.families.set_from_ancestors(&self.ancestors);
             self.log_w.fill(-(n as f64).ln());
             self.weights.fill(1.0 / n as f64);
         } else {
-            std::mem::swap(&mut self.front, &mut self.back);
             self.families.identity();
         }
         self.last_resampled = resampled;
@@ -827,30 +957,50 @@ fn lock_slot(slots: &[Mutex<ChunkScratch>]) -> std::sync::MutexGuard<'_, ChunkSc
     slots[i].lock().unwrap_or_else(|e| e.into_inner())
 }
 
-/// Run `work(chunk index, back words of the chunk, predictions of the chunk)` over fixed
-/// chunks of `CHUNK` particles, in parallel when the `parallel` feature is on.
-fn for_each_chunk<F>(back: &mut [u64], wp: usize, preds: &mut [f32], n_out: usize, work: F)
-where
-    F: Fn(usize, &mut [u64], &mut [f32]) + Sync,
+/// Run `work(chunk index, back words, predictions, flip log, flip count)` over fixed
+/// chunks of `CHUNK` particles (each with `log_cap` entries of `log` and one count), in
+/// parallel when the `parallel` feature is on.
+#[allow(clippy::too_many_arguments)]
+fn for_each_chunk<F>(
+    back: &mut [u64],
+    wp: usize,
+    preds: &mut [f32],
+    n_out: usize,
+    log: &mut [u64],
+    log_cap: usize,
+    counts: &mut [u32],
+    work: F,
+) where
+    F: Fn(usize, &mut [u64], &mut [f32], &mut [u64], &mut [u32]) + Sync,
 {
+    let chunks = back.len().div_ceil(CHUNK * wp);
+    let log = &mut log[..chunks * log_cap];
     #[cfg(feature = "parallel")]
     {
         use rayon::prelude::*;
         if back.len() > CHUNK * wp {
             back.par_chunks_mut(CHUNK * wp)
                 .zip(preds.par_chunks_mut(CHUNK * n_out))
+                .zip(log.par_chunks_mut(log_cap).zip(counts.par_chunks_mut(1)))
                 .enumerate()
-                .for_each(|(c, (b, p))| work(c, b, p));
+                .for_each(|(c, ((b, p), (l, n)))| work(c, b, p, l, n));
             return;
         }
     }
-    for (c, (b, p)) in back
+    for (c, ((b, p), (l, n))) in back
         .chunks_mut(CHUNK * wp)
         .zip(preds.chunks_mut(CHUNK * n_out))
+        .zip(log.chunks_mut(log_cap).zip(counts.chunks_mut(1)))
         .enumerate()
     {
-        work(c, b, p);
+        work(c, b, p, l, n);
     }
+}
+
+/// A flip-log entry: particle `k` of its chunk, bit position, new value.
+#[inline(always)]
+fn flip_entry(k: usize, pos: usize, on: bool) -> u64 {
+    pos as u64 | ((k as u64) << 32) | (u64::from(on) << 63)
 }
 
 /// Run `work(chunk index, rows of the chunk)` over chunks of `CHUNK` items of `stride`
@@ -875,39 +1025,59 @@ where
     }
 }
 
-fn copy_ancestors(src: &[u64], dst: &mut [u64], ancestors: &[usize], wp: usize) {
-    for_each_chunk1(dst, wp, |c: usize, dst: &mut [u64]| {
-        for (k, words) in dst.chunks_exact_mut(wp).enumerate() {
-            let a = ancestors[c * CHUNK + k];
-            words.copy_from_slice(&src[a * wp..(a + 1) * wp]);
-        }
-    });
-}
-
 /// Flip each of the first `d` bits independently with probability `q`, visiting only the
 /// flipped positions: the gap to the next flip is geometric, `⌊ln U / ln(1 - q)⌋`.
-#[inline]
-pub(crate) fn flip_bits(words: &mut [u64], d: usize, q: f64, seed: u64, step: u64, particle: u64) {
+/// `on_flip(position, new value)` sees every flip, in increasing position.
+#[inline(always)]
+pub(crate) fn flip_bits(
+    words: &mut [u64],
+    d: usize,
+    q: f64,
+    seed: u64,
+    step: u64,
+    particle: u64,
+    mut on_flip: impl FnMut(usize, bool),
+) {
     if q <= 0.0 {
         return;
     }
-    let mut rng = Rng::stream(seed, Domain::Transition, step, particle);
+    let mut toggle = |pos: usize| {
+        let w = &mut words[pos >> 6];
+        *w ^= 1 << (pos & 63);
+        on_flip(pos, (*w >> (pos & 63)) & 1 == 1);
+    };
     if q >= 1.0 {
-        for i in 0..d {
-            words[i >> 6] ^= 1 << (i & 63);
-        }
+        (0..d).for_each(&mut toggle);
         return;
     }
+    let mut rng = Rng::stream(seed, Domain::Transition, step, particle);
     let inv_log = 1.0 / (-q).ln_1p();
+    // Gaps are drawn in batches whose logarithms vectorise; the stream is consumed in
+    // order, and the draws left in the last batch are simply unused.
+    let mut gaps = [0.0f64; GAP_BATCH];
+    let mut next = GAP_BATCH;
     let mut pos = 0usize;
     loop {
+        if next == GAP_BATCH {
+            let mut r = [0u64; GAP_BATCH];
+            for v in &mut r {
+                *v = rng.next_u64();
+            }
+            for (g, &v) in gaps.iter_mut().zip(&r) {
+                // U = 2 - [1, 2) is uniform on (0, 1] in steps of 2^-52.
+                let u = 2.0 - f64::from_bits((v >> 12) | 0x3FF0_0000_0000_0000);
+                *g = ln_unit(u) * inv_log;
+            }
+            next = 0;
+        }
         // ln U / ln(1 - q) ≥ 0; truncation is the floor (and saturates for huge gaps).
-        let skip = (rng.uniform_open0().ln() * inv_log) as usize;
+        let skip = gaps[next] as usize;
+        next += 1;
         if skip >= d - pos {
             return;
         }
         pos += skip;
-        words[pos >> 6] ^= 1 << (pos & 63);
+        toggle(pos);
         pos += 1;
         if pos >= d {
             return;
@@ -915,11 +1085,8 @@ pub(crate) fn flip_bits(words: &mut [u64], d: usize, q: f64, seed: u64, step: u6
     }
 }
 
-fn log_sum_exp(v: &[f64]) -> f64 {
-    let max = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    let s: f64 = v.iter().map(|&x| (x - max).exp()).sum();
-    max + s.ln()
-}
+/// Geometric gaps drawn at once by [`flip_bits`].
+const GAP_BATCH: usize = 8;
 
 fn weighted_prediction(preds: &[f32], weights: &[f64], n_out: usize, out: &mut [f32]) {
     for o in 0..n_out {
@@ -931,91 +1098,142 @@ fn weighted_prediction(preds: &[f32], weights: &[f64], n_out: usize, out: &mut [
     }
 }
 
-/// Run `column(word index, 64 outputs)` over the word columns of the mask, in parallel
-/// when the work is large enough. Each column is summed over particles in order.
-fn for_each_word_column(
+/// Words of a mask per block of the MMSE accumulation: 512 bits, one cache line of each
+/// particle's mask and a 4 KiB accumulator.
+const MEAN_BLOCK_WORDS: usize = 8;
+
+/// Run `block(first word, accumulator, outputs)` over blocks of `MEAN_BLOCK_WORDS` mask
+/// words, in parallel when the work is large enough. `block` adds into the zeroed
+/// accumulator (64 per word) in a fixed order, independent of the split; the accumulator
+/// is then written out as f32, clamped to `[0, 1]` when `clamp`.
+fn for_each_mean_block(
     out: &mut [f32],
     d: usize,
-    work_items: usize,
-    column: impl Fn(usize, &mut [f32]) + Sync,
+    work_words: usize,
+    clamp: bool,
+    block: impl Fn(usize, &mut [f64]) + Sync,
 ) {
+    let run = |b: usize, out: &mut [f32]| {
+        let mut acc = [0.0f64; 64 * MEAN_BLOCK_WORDS];
+        let acc = &mut acc[..out.len().div_ceil(64) * 64];
+        block(b * MEAN_BLOCK_WORDS, acc);
+        for (o, &a) in out.iter_mut().zip(acc.iter()) {
+            *o = if clamp {
+                (a as f32).clamp(0.0, 1.0)
+            } else {
+                a as f32
+            };
+        }
+    };
+    let bits = 64 * MEAN_BLOCK_WORDS;
     #[cfg(feature = "parallel")]
     {
         use rayon::prelude::*;
-        if work_items >= 8192 {
+        if work_words >= 8192 && d > bits {
             out[..d]
-                .par_chunks_mut(64)
+                .par_chunks_mut(bits)
                 .enumerate()
-                .for_each(|(w, o)| column(w, o));
+                .for_each(|(b, o)| run(b, o));
             return;
         }
     }
-    let _ = work_items;
-    for (w, o) in out[..d].chunks_mut(64).enumerate() {
-        column(w, o);
+    let _ = work_words;
+    for (b, o) in out[..d].chunks_mut(bits).enumerate() {
+        run(b, o);
     }
 }
 
-/// `out[j] = Σ_n w_n m_n[j]`.
+/// `acc[64 (w - w0) + b] += weight` for every set bit `b` of word `w` of a mask, over the
+/// words `w0 .. w0 + acc.len() / 64`.
+#[inline(always)]
+fn accumulate_words(acc: &mut [f64], words: &[u64], w0: usize, weight: f64) {
+    for (a, &word) in acc.chunks_exact_mut(64).zip(&words[w0..]) {
+        if word != 0 {
+            let a: &mut [f64; 64] = a.try_into().expect("64 accumulators per word");
+            accumulate_word(a, word, weight);
+        }
+    }
+}
+
+/// `out[j] = Σ_n w_n m_n[j]`, summed over particles in order for every `j`.
 fn weighted_mask_mean(masks: &MaskSet, weights: &[f64], d: usize, out: &mut [f32]) {
     let wp = masks.words_per;
-    let column = |w: usize, out: &mut [f32]| {
-        let mut acc = [0.0f64; 64];
+    let block = |w0: usize, acc: &mut [f64]| {
         with_simd(
             #[inline(always)]
             || {
                 for (n, &wn) in weights.iter().enumerate() {
-                    let word = masks.words[n * wp + w];
-                    if word != 0 && wn != 0.0 {
-                        accumulate_word(&mut acc, word, wn);
+                    if wn != 0.0 {
+                        accumulate_words(acc, masks.particle(n), w0, wn);
                     }
                 }
             },
         );
-        for (o, a) in out.iter_mut().zip(acc) {
-            *o = a as f32;
-        }
     };
-    for_each_word_column(out, d, weights.len() * wp, column);
+    for_each_mean_block(out, d, weights.len() * wp, false, block);
+}
+
+/// The flips of a step, chunk by chunk, as [`flip_entry`] values (`count` is `u32::MAX`
+/// for a chunk whose log overflowed).
+struct FlipLog<'a> {
+    entries: &'a [u64],
+    counts: &'a [u32],
+    cap: usize,
 }
 
 /// The same mean when particles share ancestors: each family's summed weight times the
-/// family's mask, then each particle's flipped bits corrected by ± its weight.
+/// family's mask, then each particle's flipped bits corrected by ± its weight, from the
+/// flip log (or, for a chunk whose log overflowed, by comparing its masks). One pass on
+/// one thread: with few families the work is a few thousand additions. `acc` is scratch
+/// of `64 · words + 1` accumulators (the last takes the log's out-of-range no-ops).
+#[allow(clippy::too_many_arguments)]
 fn family_mask_mean(
     before: &MaskSet,
     after: &MaskSet,
     fam: &Families,
+    flips: &FlipLog<'_>,
     weights: &[f64],
     d: usize,
+    acc: &mut [f64],
     out: &mut [f32],
 ) {
     let wp = before.words_per;
-    let column = |w: usize, out: &mut [f32]| {
-        let mut acc = [0.0f64; 64];
-        with_simd(
-            #[inline(always)]
-            || {
-                for (s, &r) in fam.reps.iter().enumerate() {
-                    let word = before.words[r as usize * wp + w];
-                    let wn = fam.weight[s];
-                    if word != 0 && wn != 0.0 {
-                        accumulate_word(&mut acc, word, wn);
-                    }
+    acc.fill(0.0);
+    with_simd(
+        #[inline(always)]
+        || {
+            for (s, &r) in fam.reps.iter().enumerate() {
+                let wn = fam.weight[s];
+                if wn != 0.0 {
+                    accumulate_words(&mut acc[..wp * 64], before.particle(r as usize), 0, wn);
                 }
-            },
-        );
-        for (n, &wn) in weights.iter().enumerate() {
-            let new = after.words[n * wp + w];
-            let mut diff = new ^ before.words[n * wp + w];
-            while diff != 0 {
-                let b = diff.trailing_zeros() as usize;
-                diff &= diff - 1;
-                acc[b] += if (new >> b) & 1 == 1 { wn } else { -wn };
+            }
+        },
+    );
+    for (c, &count) in flips.counts.iter().enumerate() {
+        let first = c * CHUNK;
+        if count != u32::MAX {
+            for &e in &flips.entries[c * flips.cap..c * flips.cap + count as usize] {
+                // Branch-free: the bit's new value gives the sign of the weight.
+                let wn = weights[first + ((e >> 32) as u32 & 0x7fff_ffff) as usize];
+                let signed = f64::from_bits(wn.to_bits() ^ ((!e >> 63) << 63));
+                acc[e as u32 as usize] += signed;
+            }
+            continue;
+        }
+        for n in first..(first + CHUNK).min(weights.len()) {
+            let wn = weights[n];
+            for (i, (&nw, &ow)) in after.particle(n).iter().zip(before.particle(n)).enumerate() {
+                let mut diff = nw ^ ow;
+                while diff != 0 {
+                    let b = diff.trailing_zeros() as usize;
+                    diff &= diff - 1;
+                    acc[i * 64 + b] += if (nw >> b) & 1 == 1 { wn } else { -wn };
+                }
             }
         }
-        for (o, a) in out.iter_mut().zip(acc) {
-            *o = (a as f32).clamp(0.0, 1.0);
-        }
-    };
-    for_each_word_column(out, d, fam.reps.len() * wp, column);
+    }
+    for (o, &a) in out[..d].iter_mut().zip(acc.iter()) {
+        *o = (a as f32).clamp(0.0, 1.0);
+    }
 }

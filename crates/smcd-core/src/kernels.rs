@@ -205,6 +205,213 @@ pub(crate) fn rows_dot_par(
     rows_dot(w, rows, cols, x, k, out);
 }
 
+/// Rows per panel of a [`pack_panels`] weight.
+pub(crate) const PANEL: usize = 32;
+
+/// A row-major `rows × cols` weight repacked into panels of `PANEL` rows: panel `b` holds,
+/// for each column `j`, rows `b·PANEL ..` of that column contiguously (`PANEL` floats,
+/// zero-padded past the last row). [`panel_dot_par`] then streams each panel in order.
+pub(crate) fn pack_panels(w: &[f32], rows: usize, cols: usize) -> Vec<f32> {
+    let panels = rows.div_ceil(PANEL);
+    let mut out = vec![0.0; panels * cols * PANEL];
+    for o in 0..rows {
+        let (b, r) = (o / PANEL, o % PANEL);
+        for j in 0..cols {
+            out[(b * cols + j) * PANEL + r] = w[o * cols + j];
+        }
+    }
+    out
+}
+
+/// `out[c][o] = Σ_j w[o][j] · x[c][j]` for a [`pack_panels`] weight and `K ≤ 4` vectors in
+/// `x` (`K × cols`, gathered into `live`: the columns where some vector is non-zero, and
+/// their values); `out` is `K × rows`. Only live columns of the weight are read, so after
+/// a ReLU (about half the inputs exactly zero) half the weight stays untouched. Each
+/// output sums its terms in increasing `j`, whatever the split of the panels over threads
+/// (fixed groups of `PANEL_GROUP` panels, in parallel when the matrix is large).
+pub(crate) fn panel_dot_par(
+    packed: &[f32],
+    rows: usize,
+    cols: usize,
+    x: &[f32],
+    k: usize,
+    out: &mut [f32],
+    scratch: &mut PanelScratch,
+) {
+    debug_assert!(k <= 4 && x.len() >= k * cols && out.len() >= k * rows);
+    let PanelScratch {
+        live,
+        live_x,
+        blocks: scratch,
+    } = scratch;
+    live.clear();
+    live_x.clear();
+    for j in 0..cols {
+        if (0..k).any(|c| x[c * cols + j] != 0.0) {
+            live.push(j as u32);
+            live_x.extend((0..k).map(|c| x[c * cols + j]));
+        }
+    }
+    let panels = rows.div_ceil(PANEL);
+    let (live, live_x) = (&live[..], &live_x[..]);
+    // Panels `p0 .. p0 + n` into `dst` (`K × n·PANEL`, column `c` at `c·n·PANEL`).
+    let group = |p0: usize, n: usize, dst: &mut [f32]| match k {
+        1 => panels_k::<1>(packed, cols, live, live_x, p0, n, dst),
+        2 => panels_k::<2>(packed, cols, live, live_x, p0, n, dst),
+        3 => panels_k::<3>(packed, cols, live, live_x, p0, n, dst),
+        4 => panels_k::<4>(packed, cols, live, live_x, p0, n, dst),
+        _ => unreachable!("panel_dot_par takes at most 4 vectors"),
+    };
+    let stride = PANEL_GROUP * PANEL * k;
+    let groups = panels.div_ceil(PANEL_GROUP);
+    crate::mlp::grow(scratch, groups * stride);
+    let work = |g: usize, blk: &mut [f32]| {
+        let p0 = g * PANEL_GROUP;
+        group(p0, (panels - p0).min(PANEL_GROUP), blk);
+    };
+    #[cfg(feature = "parallel")]
+    if groups > 1 && rows * cols >= 1 << 18 && rayon::current_num_threads() > 1 {
+        use rayon::prelude::*;
+        scratch[..groups * stride]
+            .par_chunks_mut(stride)
+            .enumerate()
+            .for_each(|(g, blk)| work(g, blk));
+    } else {
+        for (g, blk) in scratch[..groups * stride].chunks_mut(stride).enumerate() {
+            work(g, blk);
+        }
+    }
+    #[cfg(not(feature = "parallel"))]
+    for (g, blk) in scratch[..groups * stride].chunks_mut(stride).enumerate() {
+        work(g, blk);
+    }
+    for (g, blk) in scratch[..groups * stride].chunks(stride).enumerate() {
+        let r0 = g * PANEL_GROUP * PANEL;
+        let n = (rows - r0).min(PANEL_GROUP * PANEL);
+        let len = (panels - g * PANEL_GROUP).min(PANEL_GROUP) * PANEL;
+        for c in 0..k {
+            out[c * rows + r0..c * rows + r0 + n].copy_from_slice(&blk[c * len..c * len + n]);
+        }
+    }
+}
+
+/// Reused buffers of [`panel_dot_par`]: the live columns, their values, and the outputs of
+/// the parallel blocks.
+#[derive(Debug, Default)]
+pub(crate) struct PanelScratch {
+    live: Vec<u32>,
+    live_x: Vec<f32>,
+    blocks: Vec<f32>,
+}
+
+impl PanelScratch {
+    /// Room for `cols` live columns of `k` values and `rows` outputs of `k` values.
+    pub(crate) fn with_capacity(rows: usize, cols: usize, k: usize) -> Self {
+        PanelScratch {
+            live: Vec::with_capacity(cols),
+            live_x: Vec::with_capacity(cols * k),
+            blocks: vec![0.0; rows.div_ceil(PANEL_GROUP * PANEL) * PANEL_GROUP * PANEL * k],
+        }
+    }
+}
+
+/// Panels per parallel task of [`panel_dot_par`] (256 rows).
+const PANEL_GROUP: usize = 8;
+
+#[inline(always)]
+fn panels_k<const K: usize>(
+    packed: &[f32],
+    cols: usize,
+    live: &[u32],
+    live_x: &[f32],
+    p0: usize,
+    n: usize,
+    dst: &mut [f32],
+) {
+    pulp::Arch::new().dispatch(Panels::<K> {
+        packed,
+        cols,
+        live,
+        live_x,
+        p0,
+        n,
+        dst,
+    });
+}
+
+struct Panels<'a, const K: usize> {
+    packed: &'a [f32],
+    cols: usize,
+    live: &'a [u32],
+    live_x: &'a [f32],
+    p0: usize,
+    n: usize,
+    dst: &'a mut [f32],
+}
+
+impl<const K: usize> pulp::WithSimd for Panels<'_, K> {
+    type Output = ();
+
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, simd: S) -> Self::Output {
+        let Panels {
+            packed,
+            cols,
+            live,
+            live_x,
+            p0,
+            n,
+            dst,
+        } = self;
+        // Vectors per panel column: 4 under AVX2, 2 under AVX-512; larger counts (no SIMD)
+        // take the scalar loop.
+        const MAXV: usize = 4;
+        let lanes = S::as_simd_f32s(&[0.0f32; PANEL]).0.len();
+        if lanes == 0 || lanes > MAXV {
+            for p in 0..n {
+                let panel = &packed[(p0 + p) * cols * PANEL..(p0 + p + 1) * cols * PANEL];
+                let mut acc = [[0.0f32; PANEL]; K];
+                for (l, &j) in live.iter().enumerate() {
+                    let w = &panel[j as usize * PANEL..(j as usize + 1) * PANEL];
+                    for c in 0..K {
+                        let xj = live_x[l * K + c];
+                        for (a, &wv) in acc[c].iter_mut().zip(w) {
+                            *a += xj * wv;
+                        }
+                    }
+                }
+                for c in 0..K {
+                    let at = c * n * PANEL + p * PANEL;
+                    dst[at..at + PANEL].copy_from_slice(&acc[c]);
+                }
+            }
+            return;
+        }
+        let zero = simd.splat_f32s(0.0);
+        for p in 0..n {
+            let panel = &packed[(p0 + p) * cols * PANEL..(p0 + p + 1) * cols * PANEL];
+            let mut acc = [[zero; MAXV]; K];
+            for (l, &j) in live.iter().enumerate() {
+                let (w, _) = S::as_simd_f32s(&panel[j as usize * PANEL..(j as usize + 1) * PANEL]);
+                let xs = &live_x[l * K..(l + 1) * K];
+                for c in 0..K {
+                    let xj = simd.splat_f32s(xs[c]);
+                    for v in 0..MAXV.min(w.len()) {
+                        acc[c][v] = simd.mul_add_f32s(xj, w[v], acc[c][v]);
+                    }
+                }
+            }
+            for c in 0..K {
+                let at = c * n * PANEL + p * PANEL;
+                let (out, _) = S::as_mut_simd_f32s(&mut dst[at..at + PANEL]);
+                for (o, a) in out.iter_mut().zip(acc[c]) {
+                    *o = a;
+                }
+            }
+        }
+    }
+}
+
 /// `dst = lhs · rhs` as faer GEMMs over fixed blocks of `MATMUL_BLOCK` rows of `dst`,
 /// run in parallel with rayon when the product is large. The blocks depend only on the
 /// shapes, never on the number of threads, so the result is bit-identical for any pool.

@@ -113,9 +113,77 @@ impl Rng {
     }
 }
 
+/// `ln u` for `u` in the range of [`Rng::uniform_open0`] (`2^-53 ..= 1`: normal, positive),
+/// within 5e-15 relative error, with no special cases and no table. The flip
+/// transition takes one per flipped bit, which made `ln` a tenth of a `--masked last` step.
+///
+/// `u = 2^e · m` with `m` in `[√½, √2)`; `ln m = 2 atanh(s)`, `s = (m - 1)/(m + 1)`, by its
+/// odd series up to `s^17` (`|s| ≤ 0.172`, so the first omitted term is about 1e-15 of
+/// the result).
+#[inline(always)]
+pub(crate) fn ln_unit(u: f64) -> f64 {
+    debug_assert!(u > 0.0 && u <= 1.0 && u.is_normal());
+    // Branch-free (a data-dependent branch here mispredicts half the time, and the flip
+    // loop evaluates eight of these at once in vector lanes): halve `m` by lowering its
+    // exponent when its mantissa is above √2's.
+    const MANT: u64 = (1u64 << 52) - 1;
+    const SQRT2_MANT: u64 = 0x0006_A09E_667F_3BCD;
+    // 2^52 as f64: `from_bits(MAGIC | n) - 2^52 = n` for n < 2^52, a conversion that
+    // vectorises without AVX-512.
+    const MAGIC: u64 = 0x4330_0000_0000_0000;
+    let bits = u.to_bits();
+    let mant = bits & MANT;
+    // 1 when mant > √2's mantissa (both below 2^52, so the difference wraps negative).
+    let up = SQRT2_MANT.wrapping_sub(mant) >> 63;
+    let e = f64::from_bits(MAGIC | ((bits >> 52) + up)) - (4_503_599_627_370_496.0 + 1023.0);
+    let m = f64::from_bits(mant | ((1023 - up) << 52));
+    let s = (m - 1.0) / (m + 1.0);
+    let s2 = s * s;
+    let tail = s2
+        * (1.0 / 3.0
+            + s2 * (1.0 / 5.0
+                + s2 * (1.0 / 7.0
+                    + s2 * (1.0 / 9.0
+                        + s2 * (1.0 / 11.0
+                            + s2 * (1.0 / 13.0 + s2 * (1.0 / 15.0 + s2 * (1.0 / 17.0))))))));
+    let two_s = s + s;
+    e * std::f64::consts::LN_2 + (two_s * tail + two_s)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn ln_unit_matches_std_ln() {
+        let mut rng = Rng::from_seed(9);
+        let check = |u: f64| {
+            let (fast, exact) = (ln_unit(u), u.ln());
+            let err = (fast - exact).abs();
+            assert!(
+                err <= 5e-15 * exact.abs(),
+                "ln_unit({u:e}) = {fast:e}, ln = {exact:e}"
+            );
+        };
+        for _ in 0..200_000 {
+            check(rng.uniform_open0());
+        }
+        // Edges: the smallest draw, 1, both sides of the √2 split and of powers of two.
+        let sqrt_half = std::f64::consts::FRAC_1_SQRT_2;
+        for u in [
+            2f64.powi(-53),
+            1.0,
+            0.5,
+            0.25,
+            sqrt_half,
+            sqrt_half * (1.0 + 1e-15),
+        ] {
+            check(u);
+            check(u * (1.0 - 1e-12));
+        }
+        // Exactly zero at 1, so a certain draw never skips.
+        assert_eq!(ln_unit(1.0), 0.0);
+    }
 
     #[test]
     fn xoshiro_matches_reference_vector() {

@@ -25,6 +25,7 @@ use crate::kernels::{
     PanelScratch, bias_relu_mask, dot, pack_panels, panel_dot_par, rows_dot_par, unpack_bits,
 };
 use crate::mlp::{Activation, MaskedMlp, Workspace, grow};
+use crate::team::Team;
 
 /// Per-thread scratch for one chunk of particles.
 #[derive(Debug, Default)]
@@ -145,7 +146,13 @@ impl Engine {
 
     /// Compute everything shared at input `x`. `rows` is the number of mask sets that
     /// will be evaluated (it picks the table size).
-    pub(crate) fn prepare(&mut self, model: &MaskedMlp, x: &[f32], rows: usize) {
+    pub(crate) fn prepare(
+        &mut self,
+        model: &MaskedMlp,
+        x: &[f32],
+        rows: usize,
+        team: Option<&Team>,
+    ) {
         let (n_in, cols) = (model.n_in(), self.cols);
         let a = &mut self.buf_a[..n_in * cols];
         a.fill(0.0);
@@ -180,6 +187,7 @@ impl Engine {
                     cols,
                     dst,
                     &mut self.panel_scratch,
+                    team,
                 );
             }
             let (value, tangents) = dst.split_at_mut(layer.n_out);

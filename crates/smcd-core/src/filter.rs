@@ -10,6 +10,7 @@ use crate::kernels::{accumulate_word, with_simd};
 use crate::mlp::{Mask, MaskedMlp, Workspace};
 use crate::resample::{Resampling, resample};
 use crate::rng::{Domain, Rng, ln_unit};
+use crate::team::{Disjoint, Team, run_items, with_team};
 
 /// Particles per work unit. Fixed, so that the particle batches handed to the matrix
 /// products (and hence every rounding) are the same whatever the number of threads.
@@ -404,7 +405,7 @@ impl SmcdFilter {
         self.ess = n as f64;
         self.families.identity();
         self.last_resampled = false;
-        weighted_mask_mean(&self.front, &self.weights, self.d, &mut self.mmse);
+        weighted_mask_mean(None, &self.front, &self.weights, self.d, &mut self.mmse);
     }
 
     fn ensure_slots(&mut self) {
@@ -577,12 +578,17 @@ impl SmcdFilter {
     }
 
     fn step_in_pool(&mut self, x: &[f32], z: &[f32]) -> Result<StepReport> {
-        let model = Arc::clone(&self.model);
-        check_len("input length (n_in)", model.n_in(), x.len())?;
-        check_len("observation length (n_out)", model.n_out(), z.len())?;
+        check_len("input length (n_in)", self.model.n_in(), x.len())?;
+        check_len("observation length (n_out)", self.model.n_out(), z.len())?;
         check_finite_f32("input", x)?;
         check_finite_f32("observation", z)?;
         self.ensure_slots();
+        with_team(|team| self.step_on(team, x, z))
+    }
+
+    /// The step proper, its parallel parts run on `team`.
+    fn step_on(&mut self, team: &Team, x: &[f32], z: &[f32]) -> Result<StepReport> {
+        let model = Arc::clone(&self.model);
         let n = self.config.n_particles;
         let n_out = model.n_out();
         let (q, seed, step, d, wp) = (
@@ -595,11 +601,15 @@ impl SmcdFilter {
 
         // 1–2. Transition into the back buffer and forward every particle at x.
         let shared = self.families.shared();
-        self.engine
-            .prepare(&model, x, if shared { self.families.reps.len() } else { n });
+        self.engine.prepare(
+            &model,
+            x,
+            if shared { self.families.reps.len() } else { n },
+            Some(team),
+        );
         let use_families = shared && self.engine.corrections_pay(q);
         if use_families {
-            self.eval_family_bases(&model);
+            self.eval_family_bases(&model, Some(team));
         }
         {
             let engine = &self.engine;
@@ -675,6 +685,7 @@ impl SmcdFilter {
             };
             let log_cap = self.flip_cap.max(1);
             for_each_chunk(
+                team,
                 &mut self.back.words,
                 wp,
                 &mut self.preds,
@@ -750,7 +761,7 @@ impl SmcdFilter {
                 &mut self.mmse,
             );
         } else {
-            weighted_mask_mean(&self.back, &self.weights, d, &mut self.mmse);
+            weighted_mask_mean(Some(team), &self.back, &self.weights, d, &mut self.mmse);
         }
         weighted_prediction(&self.preds, &self.weights, n_out, &mut self.mixture);
 
@@ -795,7 +806,7 @@ impl SmcdFilter {
     }
 
     /// The base of every family's representative (current masks) into `self.base`.
-    fn eval_family_bases(&mut self, model: &MaskedMlp) {
+    fn eval_family_bases(&mut self, model: &MaskedMlp, team: Option<&Team>) {
         let rows = self.engine.base_rows;
         let k = self.families.reps.len();
         let engine = &self.engine;
@@ -810,7 +821,7 @@ impl SmcdFilter {
             let masks = |i: usize| front.particle(reps[first + i] as usize);
             engine.eval_base(model, masks, count, dst, &mut s);
         };
-        for_each_chunk1(&mut self.base[..k * rows], rows, work);
+        for_each_chunk1(team, &mut self.base[..k * rows], rows, work);
     }
 
     /// Predict at `x` (length `n_in`) into `out` (length `n_out`).
@@ -873,9 +884,10 @@ impl SmcdFilter {
             } else {
                 n
             },
+            None,
         );
         if use_families {
-            self.eval_family_bases(&model);
+            self.eval_family_bases(&model, None);
         }
         let engine = &self.engine;
         let slots = &self.slots;
@@ -908,7 +920,7 @@ impl SmcdFilter {
                 engine.finish(model, masks, count, preds, &mut s);
             }
         };
-        for_each_chunk1(&mut self.preds, n_out, work);
+        for_each_chunk1(None, &mut self.preds, n_out, work);
     }
 
     /// Predict at `x`, allocating the output.
@@ -958,10 +970,11 @@ fn lock_slot(slots: &[Mutex<ChunkScratch>]) -> std::sync::MutexGuard<'_, ChunkSc
 }
 
 /// Run `work(chunk index, back words, predictions, flip log, flip count)` over fixed
-/// chunks of `CHUNK` particles (each with `log_cap` entries of `log` and one count), in
-/// parallel when the `parallel` feature is on.
+/// chunks of `CHUNK` particles (each with `log_cap` entries of `log` and one count), on
+/// the step's team.
 #[allow(clippy::too_many_arguments)]
 fn for_each_chunk<F>(
+    team: &Team,
     back: &mut [u64],
     wp: usize,
     preds: &mut [f32],
@@ -974,27 +987,23 @@ fn for_each_chunk<F>(
     F: Fn(usize, &mut [u64], &mut [f32], &mut [u64], &mut [u32]) + Sync,
 {
     let chunks = back.len().div_ceil(CHUNK * wp);
-    let log = &mut log[..chunks * log_cap];
-    #[cfg(feature = "parallel")]
-    {
-        use rayon::prelude::*;
-        if back.len() > CHUNK * wp {
-            back.par_chunks_mut(CHUNK * wp)
-                .zip(preds.par_chunks_mut(CHUNK * n_out))
-                .zip(log.par_chunks_mut(log_cap).zip(counts.par_chunks_mut(1)))
-                .enumerate()
-                .for_each(|(c, ((b, p), (l, n)))| work(c, b, p, l, n));
-            return;
-        }
-    }
-    for (c, ((b, p), (l, n))) in back
-        .chunks_mut(CHUNK * wp)
-        .zip(preds.chunks_mut(CHUNK * n_out))
-        .zip(log.chunks_mut(log_cap).zip(counts.chunks_mut(1)))
-        .enumerate()
-    {
-        work(c, b, p, l, n);
-    }
+    let (b, p) = (Disjoint::new(back), Disjoint::new(preds));
+    let (l, n) = (
+        Disjoint::new(&mut log[..chunks * log_cap]),
+        Disjoint::new(counts),
+    );
+    team.run(chunks, &|c| {
+        // SAFETY: chunk `c`'s pieces are disjoint from every other chunk's.
+        let (bc, pc, lc, nc) = unsafe {
+            (
+                b.piece(c * CHUNK * wp, CHUNK * wp),
+                p.piece(c * CHUNK * n_out, CHUNK * n_out),
+                l.piece(c * log_cap, log_cap),
+                n.piece(c, 1),
+            )
+        };
+        work(c, bc, pc, lc, nc);
+    });
 }
 
 /// A flip-log entry: particle `k` of its chunk, bit position, new value.
@@ -1004,25 +1013,18 @@ fn flip_entry(k: usize, pos: usize, on: bool) -> u64 {
 }
 
 /// Run `work(chunk index, rows of the chunk)` over chunks of `CHUNK` items of `stride`
-/// values each, in parallel when there is more than one chunk.
-fn for_each_chunk1<T, F>(out: &mut [T], stride: usize, work: F)
+/// values each: on `team` when given, else in parallel when there is more than one chunk.
+fn for_each_chunk1<T, F>(team: Option<&Team>, out: &mut [T], stride: usize, work: F)
 where
     T: Send,
     F: Fn(usize, &mut [T]) + Sync,
 {
-    #[cfg(feature = "parallel")]
-    {
-        use rayon::prelude::*;
-        if out.len() > CHUNK * stride {
-            out.par_chunks_mut(CHUNK * stride)
-                .enumerate()
-                .for_each(|(c, o)| work(c, o));
-            return;
-        }
-    }
-    for (c, o) in out.chunks_mut(CHUNK * stride).enumerate() {
-        work(c, o);
-    }
+    let chunks = out.len().div_ceil(CHUNK * stride);
+    let o = Disjoint::new(out);
+    run_items(team, chunks, true, &|c| {
+        // SAFETY: chunk `c`'s rows are disjoint from every other chunk's.
+        work(c, unsafe { o.piece(c * CHUNK * stride, CHUNK * stride) });
+    });
 }
 
 /// Flip each of the first `d` bits independently with probability `q`, visiting only the
@@ -1107,13 +1109,19 @@ const MEAN_BLOCK_WORDS: usize = 8;
 /// accumulator (64 per word) in a fixed order, independent of the split; the accumulator
 /// is then written out as f32, clamped to `[0, 1]` when `clamp`.
 fn for_each_mean_block(
+    team: Option<&Team>,
     out: &mut [f32],
     d: usize,
     work_words: usize,
     clamp: bool,
     block: impl Fn(usize, &mut [f64]) + Sync,
 ) {
-    let run = |b: usize, out: &mut [f32]| {
+    let bits = 64 * MEAN_BLOCK_WORDS;
+    let blocks = d.div_ceil(bits);
+    let o = Disjoint::new(&mut out[..d]);
+    run_items(team, blocks, work_words >= 8192, &|b| {
+        // SAFETY: block `b`'s outputs are disjoint from every other block's.
+        let out = unsafe { o.piece(b * bits, bits) };
         let mut acc = [0.0f64; 64 * MEAN_BLOCK_WORDS];
         let acc = &mut acc[..out.len().div_ceil(64) * 64];
         block(b * MEAN_BLOCK_WORDS, acc);
@@ -1124,23 +1132,7 @@ fn for_each_mean_block(
                 a as f32
             };
         }
-    };
-    let bits = 64 * MEAN_BLOCK_WORDS;
-    #[cfg(feature = "parallel")]
-    {
-        use rayon::prelude::*;
-        if work_words >= 8192 && d > bits {
-            out[..d]
-                .par_chunks_mut(bits)
-                .enumerate()
-                .for_each(|(b, o)| run(b, o));
-            return;
-        }
-    }
-    let _ = work_words;
-    for (b, o) in out[..d].chunks_mut(bits).enumerate() {
-        run(b, o);
-    }
+    });
 }
 
 /// `acc[64 (w - w0) + b] += weight` for every set bit `b` of word `w` of a mask, over the
@@ -1156,7 +1148,13 @@ fn accumulate_words(acc: &mut [f64], words: &[u64], w0: usize, weight: f64) {
 }
 
 /// `out[j] = Σ_n w_n m_n[j]`, summed over particles in order for every `j`.
-fn weighted_mask_mean(masks: &MaskSet, weights: &[f64], d: usize, out: &mut [f32]) {
+fn weighted_mask_mean(
+    team: Option<&Team>,
+    masks: &MaskSet,
+    weights: &[f64],
+    d: usize,
+    out: &mut [f32],
+) {
     let wp = masks.words_per;
     let block = |w0: usize, acc: &mut [f64]| {
         with_simd(
@@ -1170,7 +1168,7 @@ fn weighted_mask_mean(masks: &MaskSet, weights: &[f64], d: usize, out: &mut [f32
             },
         );
     };
-    for_each_mean_block(out, d, weights.len() * wp, false, block);
+    for_each_mean_block(team, out, d, weights.len() * wp, false, block);
 }
 
 /// The flips of a step, chunk by chunk, as [`flip_entry`] values (`count` is `u32::MAX`

@@ -8,6 +8,8 @@
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 
+use crate::team::{Disjoint, Team, run_items};
+
 /// `0/1` as f32 for every bit of a byte, least significant bit first.
 static BYTE_BITS: [[f32; 8]; 256] = {
     let mut t = [[0.0f32; 8]; 256];
@@ -229,6 +231,7 @@ pub(crate) fn pack_panels(w: &[f32], rows: usize, cols: usize) -> Vec<f32> {
 /// a ReLU (about half the inputs exactly zero) half the weight stays untouched. Each
 /// output sums its terms in increasing `j`, whatever the split of the panels over threads
 /// (fixed groups of `PANEL_GROUP` panels, in parallel when the matrix is large).
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn panel_dot_par(
     packed: &[f32],
     rows: usize,
@@ -237,6 +240,7 @@ pub(crate) fn panel_dot_par(
     k: usize,
     out: &mut [f32],
     scratch: &mut PanelScratch,
+    team: Option<&Team>,
 ) {
     debug_assert!(k <= 4 && x.len() >= k * cols && out.len() >= k * rows);
     let PanelScratch {
@@ -269,21 +273,13 @@ pub(crate) fn panel_dot_par(
         let p0 = g * PANEL_GROUP;
         group(p0, (panels - p0).min(PANEL_GROUP), blk);
     };
-    #[cfg(feature = "parallel")]
-    if groups > 1 && rows * cols >= 1 << 18 && rayon::current_num_threads() > 1 {
-        use rayon::prelude::*;
-        scratch[..groups * stride]
-            .par_chunks_mut(stride)
-            .enumerate()
-            .for_each(|(g, blk)| work(g, blk));
-    } else {
-        for (g, blk) in scratch[..groups * stride].chunks_mut(stride).enumerate() {
-            work(g, blk);
-        }
-    }
-    #[cfg(not(feature = "parallel"))]
-    for (g, blk) in scratch[..groups * stride].chunks_mut(stride).enumerate() {
-        work(g, blk);
+    {
+        let blocks = Disjoint::new(&mut scratch[..groups * stride]);
+        let parallel = groups > 1 && rows * cols >= 1 << 18;
+        run_items(team, groups, parallel, &|g| {
+            // SAFETY: group `g`'s block is disjoint from every other group's.
+            work(g, unsafe { blocks.piece(g * stride, stride) });
+        });
     }
     for (g, blk) in scratch[..groups * stride].chunks(stride).enumerate() {
         let r0 = g * PANEL_GROUP * PANEL;
@@ -549,6 +545,56 @@ mod tests {
             .unwrap();
         pool.install(|| rows_dot_par(&w, rows, cols, &x, 3, &mut b, &mut Vec::new()));
         assert_eq!(a, b);
+    }
+
+    /// The panel kernel against a naive f64 matrix-vector product, for every vector count,
+    /// a row count that is not a multiple of the panel, inputs half zero (skipped columns),
+    /// and on a team of 2 threads bit-identical to no team.
+    #[test]
+    fn panel_dot_matches_naive_and_any_team() {
+        let (rows, cols) = (300, 1000);
+        let w: Vec<f32> = (0..rows * cols)
+            .map(|i| ((i * 37 % 101) as f32 - 50.0) / 70.0)
+            .collect();
+        let packed = pack_panels(&w, rows, cols);
+        for k in 1..=4 {
+            let x: Vec<f32> = (0..k * cols)
+                .map(|i| {
+                    // Column j is zero in every vector when j % 3 == 0.
+                    if (i % cols) % 3 == 0 {
+                        0.0
+                    } else {
+                        ((i * 13 % 29) as f32 - 14.0) / 9.0
+                    }
+                })
+                .collect();
+            let mut a = vec![0.0; k * rows];
+            let mut scratch = PanelScratch::with_capacity(rows, cols, k);
+            panel_dot_par(&packed, rows, cols, &x, k, &mut a, &mut scratch, None);
+            for c in 0..k {
+                for o in 0..rows {
+                    let want: f64 = (0..cols)
+                        .map(|j| f64::from(w[o * cols + j]) * f64::from(x[c * cols + j]))
+                        .sum();
+                    let got = f64::from(a[c * rows + o]);
+                    assert!(
+                        (got - want).abs() <= 1e-4 * (1.0 + want.abs()),
+                        "k {k} c {c} o {o}"
+                    );
+                }
+            }
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(2)
+                .build()
+                .unwrap();
+            let mut b = vec![0.0; k * rows];
+            pool.install(|| {
+                crate::team::with_team(|team| {
+                    panel_dot_par(&packed, rows, cols, &x, k, &mut b, &mut scratch, Some(team))
+                })
+            });
+            assert_eq!(a, b, "k {k}");
+        }
     }
 
     #[test]

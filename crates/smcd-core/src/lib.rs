@@ -72,6 +72,7 @@ pub mod mlp;
 pub mod optim;
 pub mod resample;
 pub mod rng;
+mod team;
 pub mod train;
 pub mod weights;
 

@@ -1,0 +1,279 @@
+//! The threads of one filter step, kept together for the whole step.
+//!
+//! A step alternates short sequential parts (tens of microseconds) with parallel parts. Run
+//! as separate rayon regions, each parallel part pays for waking the other workers, which
+//! fall asleep after a few microseconds without work; on a virtual machine a wake-up was
+//! measured at 60–80 µs, as long as the parallel part itself. A [`Team`] instead joins the
+//! pool's other workers once per step: they stay in [`Team::help`], spinning through the
+//! sequential parts, and take items of each parallel part ([`Team::run`]) as it is
+//! published. A worker that arrives late simply helps with what is left; items go to
+//! whichever thread claims them, so results depend only on the items, never on the threads.
+
+use std::marker::PhantomData;
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicBool, AtomicPtr, AtomicU64, AtomicUsize, Ordering};
+
+type Payload = Box<dyn std::any::Any + Send>;
+
+/// One published parallel part: `work(i)` for the items `i < total`.
+struct Job<'a> {
+    work: &'a (dyn Fn(usize) + Sync),
+}
+
+/// Shared state of the threads of one step.
+pub(crate) struct Team {
+    /// `generation << 32 | next unclaimed item` of the current part.
+    ticket: AtomicU64,
+    total: AtomicUsize,
+    done: AtomicUsize,
+    job: AtomicPtr<Job<'static>>,
+    finished: AtomicBool,
+    /// The driver's count of published parts.
+    generation: AtomicU64,
+    panic: Mutex<Option<Payload>>,
+}
+
+/// Spins before a waiting thread starts yielding its core (about 100 µs).
+const SPINS_BEFORE_YIELD: u32 = 1 << 14;
+
+impl Team {
+    fn new() -> Self {
+        Team {
+            ticket: AtomicU64::new(0),
+            total: AtomicUsize::new(0),
+            done: AtomicUsize::new(0),
+            job: AtomicPtr::new(std::ptr::null_mut()),
+            finished: AtomicBool::new(false),
+            generation: AtomicU64::new(0),
+            panic: Mutex::new(None),
+        }
+    }
+
+    /// Run `work(i)` for every `i < n` on the team, returning once all are done.
+    pub(crate) fn run(&self, n: usize, work: &(dyn Fn(usize) + Sync)) {
+        if n == 0 {
+            return;
+        }
+        let job = Job { work };
+        // SAFETY (lifetime): helpers dereference the job only after claiming an item of
+        // this generation, and this call returns only when every claimed item is done.
+        let ptr = &job as *const Job<'_> as *mut Job<'static>;
+        let generation = self.generation.fetch_add(1, Ordering::Relaxed) + 1;
+        // Close the ticket before touching the job: a helper that read the previous
+        // ticket (with the new job and total) must fail its claim, not run an item of
+        // the new part that the fresh ticket would hand out again.
+        self.ticket
+            .store(generation << 32 | u64::from(u32::MAX), Ordering::Relaxed);
+        self.job.store(ptr, Ordering::Release);
+        self.total.store(n, Ordering::Release);
+        self.done.store(0, Ordering::Relaxed);
+        self.ticket.store(generation << 32, Ordering::Release);
+        while self.claim_and_run(generation) {}
+        let mut spins = 0u32;
+        while self.done.load(Ordering::Acquire) < n {
+            wait(&mut spins);
+        }
+        if let Some(payload) = self.panic.lock().unwrap_or_else(|e| e.into_inner()).take() {
+            std::panic::resume_unwind(payload);
+        }
+    }
+
+    /// Claim and run one item of the current part; false when there is none to claim.
+    /// `only` restricts claims to one generation (the driver's own part).
+    fn claim_and_run(&self, only: u64) -> bool {
+        let t = self.ticket.load(Ordering::Acquire);
+        let (generation, item) = (t >> 32, (t & u64::from(u32::MAX)) as usize);
+        if generation == 0 || (only != 0 && generation != only) {
+            return false;
+        }
+        // Both were written before the ticket was published, and are rewritten only after
+        // the ticket is closed; if either was rewritten since the ticket load above, the
+        // claim below fails (acquiring them orders that closing store before the claim).
+        let total = self.total.load(Ordering::Acquire);
+        let job = self.job.load(Ordering::Acquire);
+        if item >= total {
+            return false;
+        }
+        if self
+            .ticket
+            .compare_exchange(t, t + 1, Ordering::AcqRel, Ordering::Acquire)
+            .is_err()
+        {
+            return true;
+        }
+        // SAFETY: the claim succeeded, so the part is still running and its job alive.
+        let work = unsafe { (*job).work };
+        if let Err(payload) = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| work(item)))
+        {
+            *self.panic.lock().unwrap_or_else(|e| e.into_inner()) = Some(payload);
+        }
+        self.done.fetch_add(1, Ordering::Release);
+        true
+    }
+
+    /// A helper's loop: take items of each part as it appears, until the driver finishes.
+    fn help(&self) {
+        let mut spins = 0u32;
+        while !self.finished.load(Ordering::Acquire) {
+            if self.claim_and_run(0) {
+                spins = 0;
+            } else {
+                wait(&mut spins);
+            }
+        }
+    }
+}
+
+fn wait(spins: &mut u32) {
+    if *spins < SPINS_BEFORE_YIELD {
+        *spins += 1;
+        std::hint::spin_loop();
+    } else {
+        std::thread::yield_now();
+    }
+}
+
+/// Sets `finished` when the driver returns or unwinds, so helpers never spin forever.
+struct FinishOnDrop<'a>(&'a Team);
+
+impl Drop for FinishOnDrop<'_> {
+    fn drop(&mut self) {
+        self.0.finished.store(true, Ordering::Release);
+    }
+}
+
+/// Run `driver` with a team made of the calling worker and the other workers of the
+/// current rayon pool (none without the `parallel` feature). Allocates nothing.
+pub(crate) fn with_team<R: Send>(driver: impl FnOnce(&Team) -> R + Send) -> R {
+    let team = Team::new();
+    #[cfg(feature = "parallel")]
+    let helpers = rayon::current_num_threads().saturating_sub(1);
+    #[cfg(not(feature = "parallel"))]
+    let helpers = 0;
+    join_helpers(&team, helpers, driver)
+}
+
+fn join_helpers<R: Send>(team: &Team, k: usize, driver: impl FnOnce(&Team) -> R + Send) -> R {
+    if k == 0 {
+        let _finish = FinishOnDrop(team);
+        return driver(team);
+    }
+    #[cfg(feature = "parallel")]
+    {
+        rayon::join(|| join_helpers(team, k - 1, driver), || team.help()).0
+    }
+    #[cfg(not(feature = "parallel"))]
+    unreachable!("no helpers without the parallel feature")
+}
+
+/// A mutable slice handed out in disjoint pieces to the items of a [`Team::run`].
+pub(crate) struct Disjoint<'a, T> {
+    ptr: *mut T,
+    len: usize,
+    _slice: PhantomData<&'a mut [T]>,
+}
+
+// SAFETY: pieces are only handed out through `piece`, whose callers guarantee that no two
+// live pieces overlap; `T: Send` lets a piece be written on another thread.
+unsafe impl<T: Send> Send for Disjoint<'_, T> {}
+unsafe impl<T: Send> Sync for Disjoint<'_, T> {}
+
+impl<'a, T> Disjoint<'a, T> {
+    pub(crate) fn new(slice: &'a mut [T]) -> Self {
+        Disjoint {
+            ptr: slice.as_mut_ptr(),
+            len: slice.len(),
+            _slice: PhantomData,
+        }
+    }
+
+    /// Elements `start .. start + len` (clipped to the slice).
+    ///
+    /// # Safety
+    /// No other live piece may overlap this one.
+    #[allow(clippy::mut_from_ref)]
+    pub(crate) unsafe fn piece(&self, start: usize, len: usize) -> &mut [T] {
+        let start = start.min(self.len);
+        let len = len.min(self.len - start);
+        // SAFETY: in bounds by the clipping above; exclusive by the caller's contract.
+        unsafe { std::slice::from_raw_parts_mut(self.ptr.add(start), len) }
+    }
+}
+
+/// Run `work(i)` for every `i < n`: on `team` when there is one, otherwise over rayon's
+/// pool when `parallel` (and the feature) allow, otherwise in order on this thread.
+pub(crate) fn run_items(
+    team: Option<&Team>,
+    n: usize,
+    parallel: bool,
+    work: &(dyn Fn(usize) + Sync),
+) {
+    if let Some(team) = team {
+        team.run(n, work);
+        return;
+    }
+    #[cfg(feature = "parallel")]
+    if parallel && n > 1 {
+        use rayon::prelude::*;
+        (0..n).into_par_iter().for_each(work);
+        return;
+    }
+    let _ = parallel;
+    (0..n).for_each(work);
+}
+
+#[cfg(all(test, feature = "parallel"))]
+mod tests {
+    use super::*;
+
+    /// Every item of every part runs exactly once, whatever the threads do: 8 workers on a
+    /// machine with fewer cores (so helpers are descheduled mid-claim), 20 000 parts of
+    /// varying size back to back.
+    #[test]
+    fn each_item_runs_exactly_once() {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(8)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            let counts: Vec<AtomicUsize> = (0..64).map(|_| AtomicUsize::new(0)).collect();
+            with_team(|team| {
+                for part in 0..20_000usize {
+                    let n = 1 + part % 64;
+                    team.run(n, &|i| {
+                        counts[i].fetch_add(1, Ordering::Relaxed);
+                    });
+                    for (i, c) in counts.iter().enumerate() {
+                        let seen = c.swap(0, Ordering::Relaxed);
+                        assert_eq!(seen, usize::from(i < n), "part {part}, item {i}");
+                    }
+                }
+            });
+        });
+    }
+
+    #[test]
+    fn a_panicking_item_reaches_the_driver() {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        let r = pool.install(|| {
+            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                with_team(|team| team.run(16, &|i| assert_ne!(i, 7, "item seven")))
+            }))
+        });
+        assert!(r.is_err());
+    }
+
+    #[test]
+    fn disjoint_pieces_clip_to_the_slice() {
+        let mut v = vec![0u32; 10];
+        let d = Disjoint::new(&mut v);
+        // SAFETY: the two pieces do not overlap.
+        let (a, b) = unsafe { (d.piece(0, 4), d.piece(8, 4)) };
+        a.fill(1);
+        b.fill(2);
+        assert_eq!(v, [1, 1, 1, 1, 0, 0, 0, 0, 2, 2]);
+    }
+}

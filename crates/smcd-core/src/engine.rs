@@ -59,6 +59,9 @@ pub(crate) struct Engine {
     pub(crate) base_rows: usize,
     /// `W_{k0+1}` transposed: column `j` of the weight, contiguous.
     w_next_t: Vec<f32>,
+    /// When layer `k0 + 1` has at most 8 outputs: column `j` of its weight padded to 8, so
+    /// that a flip's correction is one 8-wide multiply-add on a register accumulator.
+    w_next_8: Vec<[f32; 8]>,
     /// For each prefix layer `1..=k0` (whose input is an activation, often half zero
     /// after a ReLU), its weight in panels ([`pack_panels`]), so the prefix reads only
     /// the live columns. Empty for layer 0.
@@ -114,6 +117,21 @@ impl Engine {
             off0: first.offset,
             lut_case: k0 + 1 == model.layers.len() - 1,
             base_rows: n_next,
+            w_next_8: if n_next <= 8 {
+                (0..w0)
+                    .map(|j| {
+                        std::array::from_fn(|o| {
+                            if o < n_next {
+                                w_next_t[j * n_next + o]
+                            } else {
+                                0.0
+                            }
+                        })
+                    })
+                    .collect()
+            } else {
+                Vec::new()
+            },
             w_next_t,
             buf_a: vec![0.0; mw * 4],
             buf_b: vec![0.0; mw * 4],
@@ -414,6 +432,24 @@ impl Engine {
         for (c, &w) in col.iter_mut().zip(&self.w_next_t[j * n..(j + 1) * n]) {
             *c += f * w;
         }
+    }
+
+    /// [`Engine::correct_bit`] into an 8-wide accumulator (layer `k0 + 1` has at most 8
+    /// outputs): the flips of one particle then add up in a register, not through memory.
+    #[inline(always)]
+    pub(crate) fn correct_bit8(&self, acc: &mut [f32; 8], pos: usize, on: bool) {
+        let Some(j) = pos.checked_sub(self.off0).filter(|&j| j < self.w0) else {
+            return;
+        };
+        let f = f32::from_bits(self.fold[j].to_bits() ^ (u32::from(!on) << 31));
+        for (a, &w) in acc.iter_mut().zip(&self.w_next_8[j]) {
+            *a += f * w;
+        }
+    }
+
+    /// Whether [`Engine::correct_bit8`] applies.
+    pub(crate) fn narrow_base(&self) -> bool {
+        !self.w_next_8.is_empty()
     }
 
     /// From layer `k0 + 1` pre-activations without bias (`s.act_a`, `base_rows × count`)

@@ -331,7 +331,7 @@ impl SmcdFilter {
             flip_log: Vec::new(),
             flip_count: vec![0; n.div_ceil(CHUNK)],
             flip_cap: 0,
-            mean_acc: vec![0.0; words_per * 64],
+            mean_acc: vec![0.0; 3 * words_per * 64],
             predict_ws: Workspace::default(),
             binarized: vec![0.0; d],
             model,
@@ -619,6 +619,8 @@ impl SmcdFilter {
             let slot_of = &self.families.slot;
             let rows = engine.base_rows;
             let model = &*model;
+            let narrow = engine.narrow_base();
+            let flip = FlipProb::new(q);
             let work = |c: usize,
                         back: &mut [u64],
                         preds: &mut [f32],
@@ -645,13 +647,45 @@ impl SmcdFilter {
                                 let slot = slot_of[p] as usize;
                                 let col = &mut dst[k * rows..(k + 1) * rows];
                                 col.copy_from_slice(&base[slot * rows..(slot + 1) * rows]);
-                                flip_bits(words, d, q, seed, step, p as u64, |pos, on| {
-                                    engine.correct_bit(col, pos, on);
-                                    if let Some(e) = log.get_mut(logged) {
-                                        *e = flip_entry(k, pos, on);
+                                if narrow {
+                                    let mut acc = [0.0f32; 8];
+                                    flip_bits(
+                                        words,
+                                        d,
+                                        flip,
+                                        seed,
+                                        step,
+                                        p as u64,
+                                        #[inline(always)]
+                                        |pos, on| {
+                                            engine.correct_bit8(&mut acc, pos, on);
+                                            if let Some(e) = log.get_mut(logged) {
+                                                *e = flip_entry(k, pos, on);
+                                            }
+                                            logged += 1;
+                                        },
+                                    );
+                                    for (c, a) in col.iter_mut().zip(acc) {
+                                        *c += a;
                                     }
-                                    logged += 1;
-                                });
+                                } else {
+                                    flip_bits(
+                                        words,
+                                        d,
+                                        flip,
+                                        seed,
+                                        step,
+                                        p as u64,
+                                        #[inline(always)]
+                                        |pos, on| {
+                                            engine.correct_bit(col, pos, on);
+                                            if let Some(e) = log.get_mut(logged) {
+                                                *e = flip_entry(k, pos, on);
+                                            }
+                                            logged += 1;
+                                        },
+                                    );
+                                }
                             }
                         },
                     );
@@ -670,7 +704,7 @@ impl SmcdFilter {
                     #[inline(always)]
                     || {
                         for (k, words) in back.chunks_exact_mut(wp).enumerate() {
-                            flip_bits(words, d, q, seed, step, (first + k) as u64, |_, _| {});
+                            flip_bits(words, d, flip, seed, step, (first + k) as u64, |_, _| {});
                         }
                     },
                 );
@@ -751,6 +785,7 @@ impl SmcdFilter {
                 cap: self.flip_cap.max(1),
             };
             family_mask_mean(
+                team,
                 &self.front,
                 &self.back,
                 &self.families,
@@ -1027,6 +1062,22 @@ where
     });
 }
 
+/// A flip probability `q` with the constant of its geometric gaps, `1 / ln(1 - q)`.
+#[derive(Clone, Copy)]
+pub(crate) struct FlipProb {
+    q: f64,
+    inv_log: f64,
+}
+
+impl FlipProb {
+    pub(crate) fn new(q: f64) -> Self {
+        FlipProb {
+            q,
+            inv_log: 1.0 / (-q).ln_1p(),
+        }
+    }
+}
+
 /// Flip each of the first `d` bits independently with probability `q`, visiting only the
 /// flipped positions: the gap to the next flip is geometric, `⌊ln U / ln(1 - q)⌋`.
 /// `on_flip(position, new value)` sees every flip, in increasing position.
@@ -1034,26 +1085,23 @@ where
 pub(crate) fn flip_bits(
     words: &mut [u64],
     d: usize,
-    q: f64,
+    flip: FlipProb,
     seed: u64,
     step: u64,
     particle: u64,
     mut on_flip: impl FnMut(usize, bool),
 ) {
+    let FlipProb { q, inv_log } = flip;
     if q <= 0.0 {
         return;
     }
-    let mut toggle = |pos: usize| {
-        let w = &mut words[pos >> 6];
-        *w ^= 1 << (pos & 63);
-        on_flip(pos, (*w >> (pos & 63)) & 1 == 1);
-    };
     if q >= 1.0 {
-        (0..d).for_each(&mut toggle);
+        for pos in 0..d {
+            toggle_bit(words, pos, &mut on_flip);
+        }
         return;
     }
     let mut rng = Rng::stream(seed, Domain::Transition, step, particle);
-    let inv_log = 1.0 / (-q).ln_1p();
     // Gaps are drawn in batches whose logarithms vectorise; the stream is consumed in
     // order, and the draws left in the last batch are simply unused.
     let mut gaps = [0.0f64; GAP_BATCH];
@@ -1079,7 +1127,7 @@ pub(crate) fn flip_bits(
             return;
         }
         pos += skip;
-        toggle(pos);
+        toggle_bit(words, pos, &mut on_flip);
         pos += 1;
         if pos >= d {
             return;
@@ -1087,8 +1135,15 @@ pub(crate) fn flip_bits(
     }
 }
 
+#[inline(always)]
+fn toggle_bit(words: &mut [u64], pos: usize, on_flip: &mut impl FnMut(usize, bool)) {
+    let w = &mut words[pos >> 6];
+    *w ^= 1 << (pos & 63);
+    on_flip(pos, (*w >> (pos & 63)) & 1 == 1);
+}
+
 /// Geometric gaps drawn at once by [`flip_bits`].
-const GAP_BATCH: usize = 8;
+const GAP_BATCH: usize = 16;
 
 fn weighted_prediction(preds: &[f32], weights: &[f64], n_out: usize, out: &mut [f32]) {
     for o in 0..n_out {
@@ -1181,11 +1236,13 @@ struct FlipLog<'a> {
 
 /// The same mean when particles share ancestors: each family's summed weight times the
 /// family's mask, then each particle's flipped bits corrected by ± its weight, from the
-/// flip log (or, for a chunk whose log overflowed, by comparing its masks). One pass on
-/// one thread: with few families the work is a few thousand additions. `acc` is scratch
-/// of `64 · words + 1` accumulators (the last takes the log's out-of-range no-ops).
+/// flip log (or, for a chunk whose log overflowed, by comparing its masks). Three team
+/// items, each into its own accumulator of `acc` (`3 × 64 · words`): the families, and
+/// the flips of the first and second half of the chunks; the three are then summed in
+/// that order.
 #[allow(clippy::too_many_arguments)]
 fn family_mask_mean(
+    team: &Team,
     before: &MaskSet,
     after: &MaskSet,
     fam: &Families,
@@ -1196,42 +1253,58 @@ fn family_mask_mean(
     out: &mut [f32],
 ) {
     let wp = before.words_per;
-    acc.fill(0.0);
-    with_simd(
-        #[inline(always)]
-        || {
-            for (s, &r) in fam.reps.iter().enumerate() {
-                let wn = fam.weight[s];
-                if wn != 0.0 {
-                    accumulate_words(&mut acc[..wp * 64], before.particle(r as usize), 0, wn);
+    let bits = wp * 64;
+    let chunks = flips.counts.len();
+    let half = chunks.div_ceil(2);
+    let parts = Disjoint::new(&mut acc[..3 * bits]);
+    team.run(3, &|item| {
+        // SAFETY: item `i` owns accumulator `i`.
+        let acc = unsafe { parts.piece(item * bits, bits) };
+        acc.fill(0.0);
+        if item == 0 {
+            with_simd(
+                #[inline(always)]
+                || {
+                    for (s, &r) in fam.reps.iter().enumerate() {
+                        let wn = fam.weight[s];
+                        if wn != 0.0 {
+                            accumulate_words(acc, before.particle(r as usize), 0, wn);
+                        }
+                    }
+                },
+            );
+            return;
+        }
+        let range = if item == 1 { 0..half } else { half..chunks };
+        for c in range {
+            let count = flips.counts[c];
+            let first = c * CHUNK;
+            if count != u32::MAX {
+                for &e in &flips.entries[c * flips.cap..c * flips.cap + count as usize] {
+                    // Branch-free: the bit's new value gives the sign of the weight.
+                    let wn = weights[first + ((e >> 32) as u32 & 0x7fff_ffff) as usize];
+                    let signed = f64::from_bits(wn.to_bits() ^ ((!e >> 63) << 63));
+                    acc[e as u32 as usize] += signed;
+                }
+                continue;
+            }
+            for n in first..(first + CHUNK).min(weights.len()) {
+                let wn = weights[n];
+                for (i, (&nw, &ow)) in after.particle(n).iter().zip(before.particle(n)).enumerate()
+                {
+                    let mut diff = nw ^ ow;
+                    while diff != 0 {
+                        let b = diff.trailing_zeros() as usize;
+                        diff &= diff - 1;
+                        acc[i * 64 + b] += if (nw >> b) & 1 == 1 { wn } else { -wn };
+                    }
                 }
             }
-        },
-    );
-    for (c, &count) in flips.counts.iter().enumerate() {
-        let first = c * CHUNK;
-        if count != u32::MAX {
-            for &e in &flips.entries[c * flips.cap..c * flips.cap + count as usize] {
-                // Branch-free: the bit's new value gives the sign of the weight.
-                let wn = weights[first + ((e >> 32) as u32 & 0x7fff_ffff) as usize];
-                let signed = f64::from_bits(wn.to_bits() ^ ((!e >> 63) << 63));
-                acc[e as u32 as usize] += signed;
-            }
-            continue;
         }
-        for n in first..(first + CHUNK).min(weights.len()) {
-            let wn = weights[n];
-            for (i, (&nw, &ow)) in after.particle(n).iter().zip(before.particle(n)).enumerate() {
-                let mut diff = nw ^ ow;
-                while diff != 0 {
-                    let b = diff.trailing_zeros() as usize;
-                    diff &= diff - 1;
-                    acc[i * 64 + b] += if (nw >> b) & 1 == 1 { wn } else { -wn };
-                }
-            }
-        }
-    }
-    for (o, &a) in out[..d].iter_mut().zip(acc.iter()) {
-        *o = (a as f32).clamp(0.0, 1.0);
+    });
+    let (fam_acc, rest) = acc.split_at(bits);
+    let (first_half, second_half) = rest.split_at(bits);
+    for (j, o) in out[..d].iter_mut().enumerate() {
+        *o = ((fam_acc[j] + first_half[j] + second_half[j]) as f32).clamp(0.0, 1.0);
     }
 }

@@ -79,6 +79,19 @@ impl Optimizer {
 
     /// One update `θ ← θ - lr · step(grads)`.
     pub fn step(&mut self, model: &mut MaskedMlp, grads: &Gradients, lr: f32) {
+        self.step_mixed(model, [(grads, 1.0), (grads, 0.0)], lr);
+    }
+
+    /// [`Optimizer::step`] on the gradient `wa · a + wb · b`, formed element by element
+    /// inside the update (the trainer's two half-batch gradients, without a pass that
+    /// writes their mix first). `1 · a + 0 · b` is exactly `a`.
+    pub(crate) fn step_mixed(
+        &mut self,
+        model: &mut MaskedMlp,
+        parts: [(&Gradients, f32); 2],
+        lr: f32,
+    ) {
+        let [(ga, wa), (gb, wb)] = parts;
         self.t += 1;
         let n_layers = model.layers().len();
         let t = self.t as i32;
@@ -88,36 +101,62 @@ impl Optimizer {
             if !self.layers.includes(l, n_layers) {
                 continue;
             }
-            match self.kind {
-                OptimizerKind::Sgd => {
-                    for (p, g) in w.iter_mut().zip(&grads.weights[l]) {
-                        *p -= lr * g;
-                    }
-                    for (p, g) in b.iter_mut().zip(&grads.biases[l]) {
-                        *p -= lr * g;
+            if self.kind == OptimizerKind::Sgd {
+                for (p, a, b) in [
+                    (w, &ga.weights[l], &gb.weights[l]),
+                    (b, &ga.biases[l], &gb.biases[l]),
+                ] {
+                    let mix = Mix { a, wa, b, wb };
+                    for (i, p) in p.iter_mut().enumerate() {
+                        *p -= lr * mix.at(i);
                     }
                 }
-                OptimizerKind::Adam => {
-                    let step_size = lr / bc1;
-                    let inv_bc2 = 1.0 / bc2;
-                    adam(
-                        w,
-                        &grads.weights[l],
-                        &mut self.m.weights[l],
-                        &mut self.v.weights[l],
-                        step_size,
-                        inv_bc2,
-                    );
-                    adam(
-                        b,
-                        &grads.biases[l],
-                        &mut self.m.biases[l],
-                        &mut self.v.biases[l],
-                        step_size,
-                        inv_bc2,
-                    );
-                }
+                continue;
             }
+            let tensors = [
+                (
+                    w,
+                    &ga.weights[l],
+                    &gb.weights[l],
+                    &mut self.m.weights[l],
+                    &mut self.v.weights[l],
+                ),
+                (
+                    b,
+                    &ga.biases[l],
+                    &gb.biases[l],
+                    &mut self.m.biases[l],
+                    &mut self.v.biases[l],
+                ),
+            ];
+            for (p, a, b, m, v) in tensors {
+                adam(p, Mix { a, wa, b, wb }, m, v, lr / bc1, 1.0 / bc2);
+            }
+        }
+    }
+}
+
+/// `wa · a[i] + wb · b[i]`.
+#[derive(Clone, Copy)]
+struct Mix<'a> {
+    a: &'a [f32],
+    wa: f32,
+    b: &'a [f32],
+    wb: f32,
+}
+
+impl Mix<'_> {
+    #[inline(always)]
+    fn at(&self, i: usize) -> f32 {
+        self.wa * self.a[i] + self.wb * self.b[i]
+    }
+
+    fn range(&self, r: std::ops::Range<usize>) -> Mix<'_> {
+        Mix {
+            a: &self.a[r.clone()],
+            wa: self.wa,
+            b: &self.b[r],
+            wb: self.wb,
         }
     }
 }
@@ -126,12 +165,18 @@ impl Optimizer {
 const ADAM_BLOCK: usize = 1 << 14;
 
 #[inline]
-fn adam(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], step_size: f32, inv_bc2: f32) {
-    let block = |p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]| {
+fn adam(p: &mut [f32], g: Mix<'_>, m: &mut [f32], v: &mut [f32], step_size: f32, inv_bc2: f32) {
+    let block = |p: &mut [f32], g: Mix<'_>, m: &mut [f32], v: &mut [f32]| {
         crate::kernels::with_simd(
             #[inline(always)]
             || {
-                for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+                for (((p, (&ga, &gb)), m), v) in p
+                    .iter_mut()
+                    .zip(g.a.iter().zip(g.b))
+                    .zip(m.iter_mut())
+                    .zip(v.iter_mut())
+                {
+                    let g = g.wa * ga + g.wb * gb;
                     *m = BETA1 * *m + (1.0 - BETA1) * g;
                     *v = BETA2 * *v + (1.0 - BETA2) * g * g;
                     *p -= step_size * *m / ((*v * inv_bc2).sqrt() + EPS);
@@ -144,10 +189,13 @@ fn adam(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], step_size: f32, 
         use rayon::prelude::*;
         // Element-wise, so the split never changes a result.
         p.par_chunks_mut(ADAM_BLOCK)
-            .zip(g.par_chunks(ADAM_BLOCK))
             .zip(m.par_chunks_mut(ADAM_BLOCK))
             .zip(v.par_chunks_mut(ADAM_BLOCK))
-            .for_each(|(((p, g), m), v)| block(p, g, m, v));
+            .enumerate()
+            .for_each(|(i, ((p, m), v))| {
+                let lo = i * ADAM_BLOCK;
+                block(p, g.range(lo..lo + p.len()), m, v)
+            });
         return;
     }
     block(p, g, m, v);

@@ -221,7 +221,8 @@ struct Trainer {
     masks: Vec<f32>,
     /// Two fixed halves of every minibatch, one rayon task each.
     halves: [(Workspace, Gradients); 2],
-    grads: Gradients,
+    /// Weights of the two halves in the minibatch gradient.
+    mix: [f32; 2],
 }
 
 impl Trainer {
@@ -234,12 +235,12 @@ impl Trainer {
                 (Workspace::default(), Gradients::zeros_like(model)),
                 (Workspace::default(), Gradients::zeros_like(model)),
             ],
-            grads: Gradients::zeros_like(model),
+            mix: [1.0, 0.0],
         }
     }
 
     /// Gather samples `idx` of `data`, draw dropout masks from `rng`, and compute the mean
-    /// loss and its gradient into `self.grads`. The minibatch is split into two halves
+    /// loss and its gradient ([`Trainer::grads`]). The minibatch is split into two halves
     /// fixed by its size (never by the thread count) whose gradients are computed in
     /// parallel and combined by their sizes.
     fn batch_grad(
@@ -276,42 +277,25 @@ impl Trainer {
         };
         let [(ws0, g0), (ws1, g1)] = &mut self.halves;
         if h0 == b {
-            let loss = half(0, b, ws0, g0)?;
-            std::mem::swap(&mut self.grads, g0);
-            return Ok(loss);
+            self.mix = [1.0, 0.0];
+            return half(0, b, ws0, g0);
         }
         #[cfg(feature = "parallel")]
         let (l0, l1) = rayon::join(|| half(0, h0, ws0, g0), || half(h0, b, ws1, g1));
         #[cfg(not(feature = "parallel"))]
         let (l0, l1) = (half(0, h0, ws0, g0), half(h0, b, ws1, g1));
         let (w0, w1) = (h0 as f32 / b as f32, (b - h0) as f32 / b as f32);
-        combine(&mut self.grads, g0, w0, g1, w1);
+        self.mix = [w0, w1];
         Ok(w0 * l0? + w1 * l1?)
     }
-}
 
-/// `dst = wa · a + wb · b`, element-wise (in parallel for large tensors).
-fn combine(dst: &mut Gradients, a: &Gradients, wa: f32, b: &Gradients, wb: f32) {
-    let pairs = dst
-        .weights
-        .iter_mut()
-        .zip(a.weights.iter().zip(&b.weights))
-        .chain(dst.biases.iter_mut().zip(a.biases.iter().zip(&b.biases)));
-    for (d, (x, y)) in pairs {
-        let f = |d: &mut [f32], x: &[f32], y: &[f32]| {
-            for ((d, &x), &y) in d.iter_mut().zip(x).zip(y) {
-                *d = wa * x + wb * y;
-            }
-        };
-        #[cfg(feature = "parallel")]
-        if d.len() > 1 << 15 {
-            use rayon::prelude::*;
-            d.par_chunks_mut(1 << 14)
-                .zip(x.par_chunks(1 << 14).zip(y.par_chunks(1 << 14)))
-                .for_each(|(d, (x, y))| f(d, x, y));
-            continue;
-        }
-        f(d, x, y);
+    /// The minibatch gradient of the last [`Trainer::batch_grad`]: its two halves' gradients
+    /// with the weights that mix them.
+    fn grads(&self) -> [(&Gradients, f32); 2] {
+        [
+            (&self.halves[0].1, self.mix[0]),
+            (&self.halves[1].1, self.mix[1]),
+        ]
     }
 }
 
@@ -384,7 +368,7 @@ pub fn train_multitask(
         for (bi, batch) in idx.chunks(config.batch_size).enumerate() {
             let mut mrng = Rng::stream(config.seed, Domain::User, epoch as u64, bi as u64);
             let loss = trainer.batch_grad(model, data, batch, &mut mrng)?;
-            opt.step(model, &trainer.grads, config.lr);
+            opt.step_mixed(model, trainer.grads(), config.lr);
             total += f64::from(loss) * batch.len() as f64;
             seen += batch.len();
             progress(&TrainProgress {
@@ -453,7 +437,7 @@ pub fn train_reptile(
                         (ie as u64) << 32 | bi as u64,
                     );
                     let loss = trainer.batch_grad(&inner, data, batch, &mut mrng)?;
-                    sgd.step(&mut inner, &trainer.grads, config.inner_lr);
+                    sgd.step_mixed(&mut inner, trainer.grads(), config.inner_lr);
                     total += f64::from(loss) * batch.len() as f64;
                     seen += batch.len();
                     samples += batch.len();

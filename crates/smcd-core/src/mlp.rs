@@ -611,6 +611,21 @@ impl MaskedMlp {
         if batch == 0 {
             return Err(shape("batch size", "> 0", 0));
         }
+        Ok(self.loss_and_grad_checked(x, y, batch, mask, grads, ws))
+    }
+
+    /// [`MaskedMlp::loss_and_grad`] on input already checked: shapes match, values are
+    /// finite, masks lie in [0, 1] and `batch > 0` (the trainer's own minibatches, drawn
+    /// from a validated dataset with masks it made).
+    pub(crate) fn loss_and_grad_checked(
+        &self,
+        x: &[f32],
+        y: &[f32],
+        batch: usize,
+        mask: Mask<'_>,
+        grads: &mut Gradients,
+        ws: &mut Workspace,
+    ) -> f32 {
         self.forward_store(x, batch, mask, ws);
         let n_layers = self.layers.len();
         let n_out = self.n_out();
@@ -688,7 +703,7 @@ impl MaskedMlp {
                 std::mem::swap(&mut ws.dz_a, &mut ws.dz_b);
             }
         }
-        Ok((loss / (batch * n_out) as f64) as f32)
+        (loss / (batch * n_out) as f64) as f32
     }
 }
 

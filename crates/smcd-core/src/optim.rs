@@ -97,11 +97,11 @@ impl Optimizer {
         let t = self.t as i32;
         let bc1 = 1.0 - BETA1.powi(t);
         let bc2 = 1.0 - BETA2.powi(t);
-        for (l, (w, b)) in model.params_mut().enumerate() {
-            if !self.layers.includes(l, n_layers) {
-                continue;
-            }
-            if self.kind == OptimizerKind::Sgd {
+        if self.kind == OptimizerKind::Sgd {
+            for (l, (w, b)) in model.params_mut().enumerate() {
+                if !self.layers.includes(l, n_layers) {
+                    continue;
+                }
                 for (p, a, b) in [
                     (w, &ga.weights[l], &gb.weights[l]),
                     (b, &ga.biases[l], &gb.biases[l]),
@@ -111,27 +111,47 @@ impl Optimizer {
                         *p -= lr * mix.at(i);
                     }
                 }
+            }
+            return;
+        }
+        let mut blocks = Vec::new();
+        let moments = (self.m.weights.iter_mut().zip(self.v.weights.iter_mut()))
+            .zip(self.m.biases.iter_mut().zip(self.v.biases.iter_mut()));
+        for (l, ((w, b), ((mw, vw), (mb, vb)))) in model.params_mut().zip(moments).enumerate() {
+            if !self.layers.includes(l, n_layers) {
                 continue;
             }
             let tensors = [
-                (
-                    w,
-                    &ga.weights[l],
-                    &gb.weights[l],
-                    &mut self.m.weights[l],
-                    &mut self.v.weights[l],
-                ),
-                (
-                    b,
-                    &ga.biases[l],
-                    &gb.biases[l],
-                    &mut self.m.biases[l],
-                    &mut self.v.biases[l],
-                ),
+                (w, &ga.weights[l], &gb.weights[l], mw, vw),
+                (b, &ga.biases[l], &gb.biases[l], mb, vb),
             ];
             for (p, a, b, m, v) in tensors {
-                adam(p, Mix { a, wa, b, wb }, m, v, lr / bc1, 1.0 / bc2);
+                let g = Mix { a, wa, b, wb };
+                for (i, ((p, m), v)) in p
+                    .chunks_mut(ADAM_BLOCK)
+                    .zip(m.chunks_mut(ADAM_BLOCK))
+                    .zip(v.chunks_mut(ADAM_BLOCK))
+                    .enumerate()
+                {
+                    let lo = i * ADAM_BLOCK;
+                    let hi = lo + p.len();
+                    blocks.push((p, g.range(lo..hi), m, v));
+                }
             }
+        }
+        // Every tensor's blocks in one parallel pass (element-wise: the split never
+        // changes a result), so no thread idles between small tensors.
+        let (step_size, inv_bc2) = (lr / bc1, 1.0 / bc2);
+        #[cfg(feature = "parallel")]
+        {
+            use rayon::prelude::*;
+            blocks
+                .into_par_iter()
+                .for_each(|(p, g, m, v)| adam(p, g, m, v, step_size, inv_bc2));
+        }
+        #[cfg(not(feature = "parallel"))]
+        for (p, g, m, v) in blocks {
+            adam(p, g, m, v, step_size, inv_bc2);
         }
     }
 }
@@ -145,13 +165,13 @@ struct Mix<'a> {
     wb: f32,
 }
 
-impl Mix<'_> {
+impl<'a> Mix<'a> {
     #[inline(always)]
     fn at(&self, i: usize) -> f32 {
         self.wa * self.a[i] + self.wb * self.b[i]
     }
 
-    fn range(&self, r: std::ops::Range<usize>) -> Mix<'_> {
+    fn range(self, r: std::ops::Range<usize>) -> Mix<'a> {
         Mix {
             a: &self.a[r.clone()],
             wa: self.wa,
@@ -164,39 +184,23 @@ impl Mix<'_> {
 /// Elements per parallel Adam work unit.
 const ADAM_BLOCK: usize = 1 << 14;
 
+/// The Adam update of one block.
 #[inline]
 fn adam(p: &mut [f32], g: Mix<'_>, m: &mut [f32], v: &mut [f32], step_size: f32, inv_bc2: f32) {
-    let block = |p: &mut [f32], g: Mix<'_>, m: &mut [f32], v: &mut [f32]| {
-        crate::kernels::with_simd(
-            #[inline(always)]
-            || {
-                for (((p, (&ga, &gb)), m), v) in p
-                    .iter_mut()
-                    .zip(g.a.iter().zip(g.b))
-                    .zip(m.iter_mut())
-                    .zip(v.iter_mut())
-                {
-                    let g = g.wa * ga + g.wb * gb;
-                    *m = BETA1 * *m + (1.0 - BETA1) * g;
-                    *v = BETA2 * *v + (1.0 - BETA2) * g * g;
-                    *p -= step_size * *m / ((*v * inv_bc2).sqrt() + EPS);
-                }
-            },
-        )
-    };
-    #[cfg(feature = "parallel")]
-    if p.len() > 2 * ADAM_BLOCK {
-        use rayon::prelude::*;
-        // Element-wise, so the split never changes a result.
-        p.par_chunks_mut(ADAM_BLOCK)
-            .zip(m.par_chunks_mut(ADAM_BLOCK))
-            .zip(v.par_chunks_mut(ADAM_BLOCK))
-            .enumerate()
-            .for_each(|(i, ((p, m), v))| {
-                let lo = i * ADAM_BLOCK;
-                block(p, g.range(lo..lo + p.len()), m, v)
-            });
-        return;
-    }
-    block(p, g, m, v);
+    crate::kernels::with_simd(
+        #[inline(always)]
+        || {
+            for (((p, (&ga, &gb)), m), v) in p
+                .iter_mut()
+                .zip(g.a.iter().zip(g.b))
+                .zip(m.iter_mut())
+                .zip(v.iter_mut())
+            {
+                let g = g.wa * ga + g.wb * gb;
+                *m = BETA1 * *m + (1.0 - BETA1) * g;
+                *v = BETA2 * *v + (1.0 - BETA2) * g * g;
+                *p -= step_size * *m / ((*v * inv_bc2).sqrt() + EPS);
+            }
+        },
+    )
 }

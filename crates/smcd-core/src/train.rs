@@ -252,41 +252,54 @@ impl Trainer {
     ) -> Result<f32> {
         let (n_in, n_out, d) = (data.n_in, data.n_out, model.mask_dim());
         let b = idx.len();
-        for (k, &i) in idx.iter().enumerate() {
-            self.bx[k * n_in..(k + 1) * n_in].copy_from_slice(&data.x[i * n_in..(i + 1) * n_in]);
-            self.by[k * n_out..(k + 1) * n_out]
-                .copy_from_slice(&data.y[i * n_out..(i + 1) * n_out]);
-        }
-        fill_dropout(&mut self.masks[..b * d], model.dropout(), rng);
         let h0 = b.div_ceil(2);
-        let (bx, by, masks) = (&self.bx, &self.by, &self.masks);
-        let half = |lo: usize, hi: usize, ws: &mut Workspace, g: &mut Gradients| -> Result<f32> {
+        // Each half gathers its samples and draws its masks (from its own stream, seeded
+        // here in order), so nothing but the two halves runs between optimiser steps.
+        let seeds = [rng.next_u64(), rng.next_u64()];
+        let p = model.dropout();
+        let half = |k: usize,
+                    lo: usize,
+                    hi: usize,
+                    (bx, by, masks): (&mut [f32], &mut [f32], &mut [f32]),
+                    ws: &mut Workspace,
+                    g: &mut Gradients|
+         -> f32 {
+            for (j, &i) in idx[lo..hi].iter().enumerate() {
+                bx[j * n_in..(j + 1) * n_in].copy_from_slice(&data.x[i * n_in..(i + 1) * n_in]);
+                by[j * n_out..(j + 1) * n_out].copy_from_slice(&data.y[i * n_out..(i + 1) * n_out]);
+            }
+            let n = hi - lo;
             let mask = if d == 0 {
                 Mask::Eval
             } else {
-                Mask::PerSample(&masks[lo * d..hi * d])
+                fill_dropout(&mut masks[..n * d], p, &mut Rng::from_seed(seeds[k]));
+                Mask::PerSample(&masks[..n * d])
             };
-            model.loss_and_grad(
-                &bx[lo * n_in..hi * n_in],
-                &by[lo * n_out..hi * n_out],
-                hi - lo,
-                mask,
-                g,
-                ws,
-            )
+            // Checked once: the dataset's values when it was made, the masks here, the
+            // shapes by `check_data` and the trainer's own buffers.
+            model.loss_and_grad_checked(&bx[..n * n_in], &by[..n * n_out], n, mask, g, ws)
         };
+        let (bx0, bx1) = self.bx[..b * n_in].split_at_mut(h0 * n_in);
+        let (by0, by1) = self.by[..b * n_out].split_at_mut(h0 * n_out);
+        let (m0, m1) = self.masks[..b * d].split_at_mut(h0 * d);
         let [(ws0, g0), (ws1, g1)] = &mut self.halves;
         if h0 == b {
             self.mix = [1.0, 0.0];
-            return half(0, b, ws0, g0);
+            return Ok(half(0, 0, b, (bx0, by0, m0), ws0, g0));
         }
         #[cfg(feature = "parallel")]
-        let (l0, l1) = rayon::join(|| half(0, h0, ws0, g0), || half(h0, b, ws1, g1));
+        let (l0, l1) = rayon::join(
+            || half(0, 0, h0, (bx0, by0, m0), ws0, g0),
+            || half(1, h0, b, (bx1, by1, m1), ws1, g1),
+        );
         #[cfg(not(feature = "parallel"))]
-        let (l0, l1) = (half(0, h0, ws0, g0), half(h0, b, ws1, g1));
+        let (l0, l1) = (
+            half(0, 0, h0, (bx0, by0, m0), ws0, g0),
+            half(1, h0, b, (bx1, by1, m1), ws1, g1),
+        );
         let (w0, w1) = (h0 as f32 / b as f32, (b - h0) as f32 / b as f32);
         self.mix = [w0, w1];
-        Ok(w0 * l0? + w1 * l1?)
+        Ok(w0 * l0 + w1 * l1)
     }
 
     /// The minibatch gradient of the last [`Trainer::batch_grad`]: its two halves' gradients

@@ -5,7 +5,7 @@ use std::sync::{Arc, Mutex};
 use serde::{Deserialize, Serialize};
 
 use crate::engine::{ChunkScratch, Engine};
-use crate::error::{Error, Result, check_finite_f32, check_len};
+use crate::error::{Error, Result, check_finite_f32, check_len, shape};
 use crate::kernels::{accumulate_word, with_simd};
 use crate::mlp::{Mask, MaskedMlp, Workspace};
 use crate::resample::{Resampling, resample};
@@ -575,6 +575,46 @@ impl SmcdFilter {
             return rayon::scope(|_| self.step_in_pool(x, z));
         }
         self.step_in_pool(x, z)
+    }
+
+    /// Step through the rows of `xs` (`T × n_in`) and `zs` (`T × n_out`), passing each
+    /// step's index and report to `on_step`. Stops at the first error, which is returned;
+    /// the steps before it stay applied (and were reported). Called from outside a rayon
+    /// pool, the whole run is handed to one of the global pool's workers once.
+    pub fn run(
+        &mut self,
+        xs: &[f32],
+        zs: &[f32],
+        mut on_step: impl FnMut(usize, StepReport) + Send,
+    ) -> Result<()> {
+        let (n_in, n_out) = (self.model.n_in(), self.model.n_out());
+        if xs.len() % n_in != 0 {
+            return Err(shape(
+                "inputs length (steps * n_in)",
+                format!("a multiple of {n_in}"),
+                xs.len(),
+            ));
+        }
+        check_len(
+            "observations length (steps * n_out)",
+            xs.len() / n_in * n_out,
+            zs.len(),
+        )?;
+        let mut all = || {
+            for (t, (x, z)) in xs
+                .chunks_exact(n_in)
+                .zip(zs.chunks_exact(n_out))
+                .enumerate()
+            {
+                on_step(t, self.step_in_pool(x, z)?);
+            }
+            Ok(())
+        };
+        #[cfg(feature = "parallel")]
+        if rayon::current_thread_index().is_none() && rayon::current_num_threads() > 1 {
+            return rayon::scope(|_| all());
+        }
+        all()
     }
 
     fn step_in_pool(&mut self, x: &[f32], z: &[f32]) -> Result<StepReport> {

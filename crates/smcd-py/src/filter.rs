@@ -210,13 +210,8 @@ impl PySmcdFilter {
         let filter = &mut self.inner;
         let (ess, failure) = py.detach(|| {
             let mut ess = Vec::with_capacity(t);
-            for (x, z) in xs.data.chunks_exact(n_in).zip(zs.data.chunks_exact(n_out)) {
-                match filter.step(x, z) {
-                    Ok(r) => ess.push(r.ess),
-                    Err(e) => return (ess, Some(e)),
-                }
-            }
-            (ess, None)
+            let result = filter.run(&xs.data, &zs.data, |_, r| ess.push(r.ess));
+            (ess, result.err())
         });
         if let Some(e) = failure {
             let done = ess.len();

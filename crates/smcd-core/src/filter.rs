@@ -409,8 +409,9 @@ impl SmcdFilter {
     }
 
     fn ensure_slots(&mut self) {
+        // One per pool thread, and one for a caller outside the pool.
         #[cfg(feature = "parallel")]
-        let want = rayon::current_num_threads().max(1);
+        let want = rayon::current_num_threads().max(1) + 1;
         #[cfg(not(feature = "parallel"))]
         let want = 1;
         while self.slots.len() < want {
@@ -566,14 +567,11 @@ impl SmcdFilter {
     /// On error (bad lengths, non-finite values, every likelihood non-finite) the filter
     /// is left exactly as it was.
     ///
-    /// Called from outside a rayon pool (a plain thread, Python), the whole step runs on
-    /// one of the global pool's workers, so the caller hands over once per step rather
-    /// than once per parallel phase.
+    /// Called from outside a rayon pool (a plain thread, Python), the calling thread
+    /// computes the step with one worker of the global pool helping; that worker keeps
+    /// waiting for the next step for 2 ms, spinning, so a loop of steps hands over without
+    /// sleeping on either side.
     pub fn step(&mut self, x: &[f32], z: &[f32]) -> Result<StepReport> {
-        #[cfg(feature = "parallel")]
-        if rayon::current_thread_index().is_none() && rayon::current_num_threads() > 1 {
-            return rayon::scope(|_| self.step_in_pool(x, z));
-        }
         self.step_in_pool(x, z)
     }
 
@@ -623,6 +621,10 @@ impl SmcdFilter {
         check_finite_f32("input", x)?;
         check_finite_f32("observation", z)?;
         self.ensure_slots();
+        #[cfg(feature = "parallel")]
+        if rayon::current_thread_index().is_none() && rayon::current_num_threads() > 1 {
+            return crate::team::with_external_team(|team| self.step_on(team, x, z));
+        }
         with_team(|team| self.step_on(team, x, z))
     }
 
@@ -1036,7 +1038,7 @@ impl SmcdFilter {
 
 fn lock_slot(slots: &[Mutex<ChunkScratch>]) -> std::sync::MutexGuard<'_, ChunkScratch> {
     #[cfg(feature = "parallel")]
-    let i = rayon::current_thread_index().unwrap_or(0) % slots.len();
+    let i = rayon::current_thread_index().unwrap_or(slots.len() - 1) % slots.len();
     #[cfg(not(feature = "parallel"))]
     let i = 0;
     // A worker runs one chunk at a time and chunks never call back into rayon, so the

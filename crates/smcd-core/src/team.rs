@@ -277,3 +277,90 @@ mod tests {
         assert_eq!(v, [1, 1, 1, 1, 0, 0, 0, 0, 2, 2]);
     }
 }
+
+/// [`with_team`] for a caller outside any rayon pool (a plain thread, Python): the caller
+/// itself drives, and a *server* job on the global pool helps.
+///
+/// Handing the whole step to a pool worker (`rayon::scope`) costs a worker's wake-up and
+/// then the caller's, per step (tens of µs here). Instead the first call spawns a server
+/// job that spins waiting for published teams and helps each; it keeps waiting for
+/// [`SERVER_IDLE`] after a team finishes, so a loop of steps is served without any
+/// wake-up. The caller drives on its own thread, so only one pool worker is used (the
+/// other workers stay free for anything else). One caller is served at a time (others
+/// wait their turn); a call after the server has retired spawns it again (one small
+/// allocation).
+#[cfg(feature = "parallel")]
+pub(crate) fn with_external_team<R>(driver: impl FnOnce(&Team) -> R) -> R {
+    use std::sync::atomic::AtomicBool as Flag;
+    use std::time::Instant;
+
+    /// The team being served (null when none), and a count of publications.
+    static PUBLISHED: AtomicPtr<Team> = AtomicPtr::new(std::ptr::null_mut());
+    static GENERATION: AtomicU64 = AtomicU64::new(0);
+    /// Whether a server job is alive.
+    static SERVER: Flag = Flag::new(false);
+    /// Servers inside a published team's `help`.
+    static ACTIVE: AtomicUsize = AtomicUsize::new(0);
+    static CALLERS: Mutex<()> = Mutex::new(());
+
+    fn serve() {
+        let mut served = 0u64;
+        let mut idle_since = Instant::now();
+        let mut spins = 0u32;
+        loop {
+            let generation = GENERATION.load(Ordering::SeqCst);
+            let team = PUBLISHED.load(Ordering::SeqCst);
+            if !team.is_null() && generation != served {
+                ACTIVE.fetch_add(1, Ordering::SeqCst);
+                // Still the same publication? Then the caller waits for ACTIVE to drop
+                // before its team goes away.
+                if PUBLISHED.load(Ordering::SeqCst) == team
+                    && GENERATION.load(Ordering::SeqCst) == generation
+                {
+                    // SAFETY: published and counted in ACTIVE, so the team is alive.
+                    unsafe { (*team).help() };
+                }
+                ACTIVE.fetch_sub(1, Ordering::SeqCst);
+                served = generation;
+                idle_since = Instant::now();
+                spins = 0;
+                continue;
+            }
+            if idle_since.elapsed() > SERVER_IDLE {
+                SERVER.store(false, Ordering::SeqCst);
+                // A caller that published after the check above and found the server
+                // alive did not spawn one: take the work back if so.
+                if PUBLISHED.load(Ordering::SeqCst).is_null() || SERVER.swap(true, Ordering::SeqCst)
+                {
+                    return;
+                }
+                idle_since = Instant::now();
+                continue;
+            }
+            wait(&mut spins);
+        }
+    }
+
+    let _turn = CALLERS.lock().unwrap_or_else(|e| e.into_inner());
+    let team = Team::new();
+    PUBLISHED.store(&team as *const Team as *mut Team, Ordering::SeqCst);
+    GENERATION.fetch_add(1, Ordering::SeqCst);
+    if !SERVER.swap(true, Ordering::SeqCst) {
+        rayon::spawn(serve);
+    }
+    let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| driver(&team)));
+    team.finished.store(true, Ordering::Release);
+    PUBLISHED.store(std::ptr::null_mut(), Ordering::SeqCst);
+    let mut spins = 0u32;
+    while ACTIVE.load(Ordering::SeqCst) != 0 {
+        wait(&mut spins);
+    }
+    match result {
+        Ok(r) => r,
+        Err(payload) => std::panic::resume_unwind(payload),
+    }
+}
+
+/// How long the server of [`with_external_team`] waits for the next team before retiring.
+#[cfg(feature = "parallel")]
+const SERVER_IDLE: std::time::Duration = std::time::Duration::from_millis(2);

@@ -66,3 +66,41 @@ fn ragged_input_is_a_shape_error() {
     assert!(matches!(err, Error::ShapeMismatch { .. }), "{err}");
     assert_eq!(state(&f), before);
 }
+
+/// Steps called from plain threads (outside any pool: the caller drives, a pool worker
+/// helps) equal steps inside a pool, bit for bit, also with two such callers at once and
+/// with pauses long enough for the helping worker to retire between steps.
+#[test]
+fn steps_from_outside_a_pool_equal_steps_inside() {
+    let (xs, zs) = (normals(5, 60), normals(6, 60));
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
+    let mut inside = filter();
+    pool.install(|| {
+        for t in 0..30 {
+            inside
+                .step(&xs[2 * t..2 * t + 2], &zs[2 * t..2 * t + 2])
+                .unwrap();
+        }
+    });
+    let want = state(&inside);
+    let outside = |pause: bool| {
+        let (xs, zs) = (xs.clone(), zs.clone());
+        std::thread::spawn(move || {
+            let mut f = filter();
+            for t in 0..30 {
+                if pause && t % 10 == 0 {
+                    std::thread::sleep(std::time::Duration::from_millis(5));
+                }
+                f.step(&xs[2 * t..2 * t + 2], &zs[2 * t..2 * t + 2])
+                    .unwrap();
+            }
+            state(&f)
+        })
+    };
+    let (a, b) = (outside(false), outside(true));
+    assert_eq!(a.join().unwrap(), want);
+    assert_eq!(b.join().unwrap(), want);
+}

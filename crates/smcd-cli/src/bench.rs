@@ -198,19 +198,10 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     if threads == 0 {
         bail!("--threads must be at least 1");
     }
-    // Steps are timed from this thread, outside the pool, as a control loop on its own
-    // thread or Python calls them: the global pool gets `threads` workers. (Should the
-    // global pool exist already, a pool of its own runs the measurement instead.)
-    let t = match rayon::ThreadPoolBuilder::new()
+    let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
-        .build_global()
-    {
-        Ok(()) => measure(args, threads)?,
-        Err(_) => rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()?
-            .install(|| measure(args, threads))?,
-    };
+        .build()?;
+    let t = pool.install(|| measure(args, threads))?;
     let mut peers = serde_json::Map::new();
     for imp in &args.peers {
         let ms = run_peer(args, imp, threads)?;

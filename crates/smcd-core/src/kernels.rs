@@ -171,8 +171,15 @@ pub(crate) fn rows_dot_par(
     out: &mut [f32],
     scratch: &mut Vec<f32>,
 ) {
+    // Only from inside a pool: from outside, rayon would hand the work to a pool worker
+    // (a wake-up each way), one of which may be busy serving filter steps
+    // (`team::with_external_team`); this thread does it instead.
     #[cfg(feature = "parallel")]
-    if rows * cols >= 1 << 18 && rows >= 128 && rayon::current_num_threads() > 1 {
+    if rows * cols >= 1 << 18
+        && rows >= 128
+        && rayon::current_num_threads() > 1
+        && rayon::current_thread_index().is_some()
+    {
         use rayon::prelude::*;
         const BLOCK: usize = 64;
         crate::mlp::grow(scratch, rows.div_ceil(BLOCK) * BLOCK * k);

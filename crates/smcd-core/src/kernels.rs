@@ -1,9 +1,9 @@
 //! Small vector kernels for the hot loops that are not general matrix products.
 //!
-//! Each is written so that the compiler vectorises it (fixed-width lane arrays for
-//! reductions, in a fixed order so results never depend on the machine's vector width)
-//! and runs under `pulp`'s runtime dispatch, which compiles the body for AVX2+FMA where
-//! the CPU has it and falls back to baseline x86-64 otherwise.
+//! Each is written so that the compiler vectorises it and runs under `pulp`'s runtime
+//! dispatch, which compiles the body for AVX-512 or AVX2+FMA where the CPU has them and
+//! falls back to baseline x86-64 otherwise. Reductions sum lane by lane in a fixed order,
+//! so their rounding depends on the machine's vector width, never on the thread count.
 
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};

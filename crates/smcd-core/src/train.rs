@@ -1,7 +1,7 @@
 //! Training a dropout MLP in Rust: multi-task (pooled) minibatch Adam and Reptile.
 //!
 //! Both are deterministic under a seed for any number of threads: each minibatch is split
-//! into two halves fixed by its size whose gradients are computed in parallel and combined
+//! into two halves fixed by its size whose gradients are computed in parallel and mixed
 //! in a fixed order, the large matrix products run over fixed blocks of rows, and dropout
 //! masks and shuffles come from streams keyed by `(seed, epoch, batch)`.
 
@@ -239,10 +239,11 @@ impl Trainer {
         }
     }
 
-    /// Gather samples `idx` of `data`, draw dropout masks from `rng`, and compute the mean
-    /// loss and its gradient ([`Trainer::grads`]). The minibatch is split into two halves
-    /// fixed by its size (never by the thread count) whose gradients are computed in
-    /// parallel and combined by their sizes.
+    /// Gather samples `idx` of `data`, draw dropout masks (from two streams seeded by
+    /// `rng`, one per half), and compute the mean loss and its gradient
+    /// ([`Trainer::grads`]). The minibatch is split into two halves fixed by its size
+    /// (never by the thread count) whose gradients are computed in parallel and mixed by
+    /// their sizes in the optimiser's update.
     fn batch_grad(
         &mut self,
         model: &MaskedMlp,

@@ -422,12 +422,9 @@ impl Engine {
     /// `± fold_j W[:, j]` when the bit belongs to activation `k0` (nothing otherwise).
     #[inline(always)]
     pub(crate) fn correct_bit(&self, col: &mut [f32], pos: usize, on: bool) {
-        let Some(j) = pos.checked_sub(self.off0).filter(|&j| j < self.w0) else {
+        let Some((j, f)) = self.flip_term(pos, on) else {
             return;
         };
-        // Branch-free: `fold_j` is zero for inactive units (adding ±0 changes nothing), and
-        // the sign comes from the bit, which is as likely on as off.
-        let f = f32::from_bits(self.fold[j].to_bits() ^ (u32::from(!on) << 31));
         let n = self.base_rows;
         for (c, &w) in col.iter_mut().zip(&self.w_next_t[j * n..(j + 1) * n]) {
             *c += f * w;
@@ -438,13 +435,25 @@ impl Engine {
     /// outputs): the flips of one particle then add up in a register, not through memory.
     #[inline(always)]
     pub(crate) fn correct_bit8(&self, acc: &mut [f32; 8], pos: usize, on: bool) {
-        let Some(j) = pos.checked_sub(self.off0).filter(|&j| j < self.w0) else {
+        let Some((j, f)) = self.flip_term(pos, on) else {
             return;
         };
-        let f = f32::from_bits(self.fold[j].to_bits() ^ (u32::from(!on) << 31));
         for (a, &w) in acc.iter_mut().zip(&self.w_next_8[j]) {
             *a += f * w;
         }
+    }
+
+    /// For mask bit `pos` flipped to `on`: its unit `j` of activation `k0` and the factor
+    /// `± fold_j` of column `j` in the correction, or `None` for a bit of another layer.
+    /// Branch-free: `fold_j` is zero for inactive units (adding ±0 changes nothing), and
+    /// the sign comes from the bit, which is as likely on as off.
+    #[inline(always)]
+    fn flip_term(&self, pos: usize, on: bool) -> Option<(usize, f32)> {
+        let j = pos.checked_sub(self.off0).filter(|&j| j < self.w0)?;
+        Some((
+            j,
+            f32::from_bits(self.fold[j].to_bits() ^ (u32::from(!on) << 31)),
+        ))
     }
 
     /// Whether [`Engine::correct_bit8`] applies.

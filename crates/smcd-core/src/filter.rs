@@ -701,10 +701,7 @@ impl SmcdFilter {
                                         #[inline(always)]
                                         |pos, on| {
                                             engine.correct_bit8(&mut acc, pos, on);
-                                            if let Some(e) = log.get_mut(logged) {
-                                                *e = flip_entry(k, pos, on);
-                                            }
-                                            logged += 1;
+                                            log_flip(log, &mut logged, k, pos, on);
                                         },
                                     );
                                     for (c, a) in col.iter_mut().zip(acc) {
@@ -721,10 +718,7 @@ impl SmcdFilter {
                                         #[inline(always)]
                                         |pos, on| {
                                             engine.correct_bit(col, pos, on);
-                                            if let Some(e) = log.get_mut(logged) {
-                                                *e = flip_entry(k, pos, on);
-                                            }
-                                            logged += 1;
+                                            log_flip(log, &mut logged, k, pos, on);
                                         },
                                     );
                                 }
@@ -1089,6 +1083,15 @@ fn flip_entry(k: usize, pos: usize, on: bool) -> u64 {
     pos as u64 | ((k as u64) << 32) | (u64::from(on) << 63)
 }
 
+/// Append a flip to a chunk's log; `logged` counts past the log's end (an overflow).
+#[inline(always)]
+fn log_flip(log: &mut [u64], logged: &mut usize, k: usize, pos: usize, on: bool) {
+    if let Some(e) = log.get_mut(*logged) {
+        *e = flip_entry(k, pos, on);
+    }
+    *logged += 1;
+}
+
 /// Run `work(chunk index, rows of the chunk)` over chunks of `CHUNK` items of `stride`
 /// values each: on `team` when given, else in parallel when there is more than one chunk.
 fn for_each_chunk1<T, F>(team: Option<&Team>, out: &mut [T], stride: usize, work: F)
@@ -1204,13 +1207,12 @@ const MEAN_BLOCK_WORDS: usize = 8;
 /// Run `block(first word, accumulator, outputs)` over blocks of `MEAN_BLOCK_WORDS` mask
 /// words, in parallel when the work is large enough. `block` adds into the zeroed
 /// accumulator (64 per word) in a fixed order, independent of the split; the accumulator
-/// is then written out as f32, clamped to `[0, 1]` when `clamp`.
+/// is then written out as f32.
 fn for_each_mean_block(
     team: Option<&Team>,
     out: &mut [f32],
     d: usize,
     work_words: usize,
-    clamp: bool,
     block: impl Fn(usize, &mut [f64]) + Sync,
 ) {
     let bits = 64 * MEAN_BLOCK_WORDS;
@@ -1223,11 +1225,7 @@ fn for_each_mean_block(
         let acc = &mut acc[..out.len().div_ceil(64) * 64];
         block(b * MEAN_BLOCK_WORDS, acc);
         for (o, &a) in out.iter_mut().zip(acc.iter()) {
-            *o = if clamp {
-                (a as f32).clamp(0.0, 1.0)
-            } else {
-                a as f32
-            };
+            *o = a as f32;
         }
     });
 }
@@ -1265,7 +1263,7 @@ fn weighted_mask_mean(
             },
         );
     };
-    for_each_mean_block(team, out, d, weights.len() * wp, false, block);
+    for_each_mean_block(team, out, d, weights.len() * wp, block);
 }
 
 /// The flips of a step, chunk by chunk, as [`flip_entry`] values (`count` is `u32::MAX`

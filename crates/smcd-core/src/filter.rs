@@ -9,7 +9,7 @@ use crate::error::{Error, Result, check_finite_f32, check_len, shape};
 use crate::kernels::{accumulate_word, with_simd};
 use crate::mlp::{Mask, MaskedMlp, Workspace};
 use crate::resample::{Resampling, resample};
-use crate::rng::{Domain, Rng, ln_unit};
+use crate::rng::{Domain, Rng, ln_unit, splitmix64};
 use crate::team::{Disjoint, Team, run_items, with_team};
 
 /// Particles per work unit. Fixed, so that the particle batches handed to the matrix
@@ -681,47 +681,67 @@ impl SmcdFilter {
                     // which it shares before the flips) and is corrected at every flip.
                     let s = &mut *s;
                     let dst: &mut [f32] = if engine.lut_case { preds } else { &mut s.act_a };
+                    for (k, col) in dst[..count * rows].chunks_exact_mut(rows).enumerate() {
+                        let slot = slot_of[first + k] as usize;
+                        col.copy_from_slice(&base[slot * rows..(slot + 1) * rows]);
+                    }
+                    let c64 = c as u64;
                     with_simd(
                         #[inline(always)]
                         || {
-                            for (k, words) in back.chunks_exact_mut(wp).enumerate() {
-                                let p = first + k;
-                                let slot = slot_of[p] as usize;
-                                let col = &mut dst[k * rows..(k + 1) * rows];
-                                col.copy_from_slice(&base[slot * rows..(slot + 1) * rows]);
-                                if narrow {
-                                    let mut acc = [0.0f32; 8];
-                                    flip_bits(
-                                        words,
-                                        d,
-                                        flip,
-                                        seed,
-                                        step,
-                                        p as u64,
-                                        #[inline(always)]
-                                        |pos, on| {
-                                            engine.correct_bit8(&mut acc, pos, on);
-                                            log_flip(log, &mut logged, k, pos, on);
-                                        },
-                                    );
-                                    for (c, a) in col.iter_mut().zip(acc) {
+                            if narrow {
+                                // One particle's corrections build up in registers and are
+                                // added to its base when the flips move to the next one.
+                                let mut acc = [0.0f32; 8];
+                                let mut cur = 0usize;
+                                let flush = |dst: &mut [f32], k: usize, acc: &mut [f32; 8]| {
+                                    for (c, a) in
+                                        dst[k * rows..(k + 1) * rows].iter_mut().zip(&*acc)
+                                    {
                                         *c += a;
                                     }
-                                } else {
-                                    flip_bits(
-                                        words,
-                                        d,
-                                        flip,
-                                        seed,
-                                        step,
-                                        p as u64,
-                                        #[inline(always)]
-                                        |pos, on| {
-                                            engine.correct_bit(col, pos, on);
-                                            log_flip(log, &mut logged, k, pos, on);
-                                        },
-                                    );
-                                }
+                                    *acc = [0.0; 8];
+                                };
+                                flip_chunk(
+                                    back,
+                                    wp,
+                                    count,
+                                    d,
+                                    flip,
+                                    seed,
+                                    step,
+                                    c64,
+                                    #[inline(always)]
+                                    |k, pos, on| {
+                                        if k != cur {
+                                            flush(dst, cur, &mut acc);
+                                            cur = k;
+                                        }
+                                        engine.correct_bit8(&mut acc, pos, on);
+                                        log_flip(log, &mut logged, k, pos, on);
+                                    },
+                                );
+                                flush(dst, cur, &mut acc);
+                            } else {
+                                flip_chunk(
+                                    back,
+                                    wp,
+                                    count,
+                                    d,
+                                    flip,
+                                    seed,
+                                    step,
+                                    c64,
+                                    #[inline(always)]
+                                    |k, pos, on| {
+                                        engine.correct_bit(
+                                            &mut dst[k * rows..(k + 1) * rows],
+                                            pos,
+                                            on,
+                                        );
+                                        log_flip(log, &mut logged, k, pos, on);
+                                    },
+                                );
                             }
                         },
                     );
@@ -739,9 +759,7 @@ impl SmcdFilter {
                 with_simd(
                     #[inline(always)]
                     || {
-                        for (k, words) in back.chunks_exact_mut(wp).enumerate() {
-                            flip_bits(words, d, flip, seed, step, (first + k) as u64, |_, _| {});
-                        }
+                        flip_chunk(back, wp, count, d, flip, seed, step, c as u64, |_, _, _| {});
                     },
                 );
                 let back: &[u64] = back;
@@ -1123,62 +1141,84 @@ impl FlipProb {
     }
 }
 
-/// Flip each of the first `d` bits independently with probability `q`, visiting only the
-/// flipped positions: the gap to the next flip is geometric, `⌊ln U / ln(1 - q)⌋`.
-/// `on_flip(position, new value)` sees every flip, in increasing position.
+/// Flip each of the first `d` bits of each of the `count` particles in `words` (`wp`
+/// words per particle) independently with probability `q`, visiting only the flipped
+/// positions. The particles' bits are taken as one string of `count · d` bits, and the gap
+/// to the next flip along it is geometric, `⌊ln U / ln(1 - q)⌋`, so a chunk of particles
+/// costs one draw per flip (plus one at its end) whatever the number of particles.
+/// `on_flip(particle, position, new value)` sees every flip, in increasing particle and
+/// position. The uniforms come from the SplitMix64 sequence keyed by
+/// `(seed, Transition, step, chunk)`, each a function of its index alone, so they are
+/// drawn sixteen at a time in vector lanes.
 #[inline(always)]
-pub(crate) fn flip_bits(
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn flip_chunk(
     words: &mut [u64],
+    wp: usize,
+    count: usize,
     d: usize,
     flip: FlipProb,
     seed: u64,
     step: u64,
-    particle: u64,
-    mut on_flip: impl FnMut(usize, bool),
+    chunk: u64,
+    mut on_flip: impl FnMut(usize, usize, bool),
 ) {
     let FlipProb { q, inv_log } = flip;
-    if q <= 0.0 {
+    if q <= 0.0 || d == 0 {
         return;
     }
     if q >= 1.0 {
-        for pos in 0..d {
-            toggle_bit(words, pos, &mut on_flip);
+        for k in 0..count {
+            for pos in 0..d {
+                toggle_bit(&mut words[k * wp..(k + 1) * wp], pos, &mut |p, on| {
+                    on_flip(k, p, on)
+                });
+            }
         }
         return;
     }
-    let mut rng = Rng::stream(seed, Domain::Transition, step, particle);
-    // Gaps are drawn in batches whose logarithms vectorise; the stream is consumed in
-    // order, and the draws left in the last batch are simply unused.
+    let key = Rng::stream_key(seed, Domain::Transition, step, chunk);
+    let total = count * d;
     let mut gaps = [0.0f64; GAP_BATCH];
+    let mut drawn = 0u64;
     let mut next = GAP_BATCH;
-    let mut pos = 0usize;
+    // Global bit index `g` = `k · d + pos`; `end` is the end of particle `k`'s bits.
+    let (mut g, mut k, mut end) = (0usize, 0usize, d);
     loop {
         if next == GAP_BATCH {
-            let mut r = [0u64; GAP_BATCH];
-            for v in &mut r {
-                *v = rng.next_u64();
-            }
-            for (g, &v) in gaps.iter_mut().zip(&r) {
+            for (i, gap) in gaps.iter_mut().enumerate() {
+                let v = splitmix64(key.wrapping_add((drawn + i as u64).wrapping_mul(GOLDEN)));
                 // U = 2 - [1, 2) is uniform on (0, 1] in steps of 2^-52.
                 let u = 2.0 - f64::from_bits((v >> 12) | 0x3FF0_0000_0000_0000);
-                *g = ln_unit(u) * inv_log;
+                *gap = ln_unit(u) * inv_log;
             }
+            drawn += GAP_BATCH as u64;
             next = 0;
         }
         // ln U / ln(1 - q) ≥ 0; truncation is the floor (and saturates for huge gaps).
         let skip = gaps[next] as usize;
         next += 1;
-        if skip >= d - pos {
+        if skip >= total - g {
             return;
         }
-        pos += skip;
-        toggle_bit(words, pos, &mut on_flip);
-        pos += 1;
-        if pos >= d {
+        g += skip;
+        while g >= end {
+            k += 1;
+            end += d;
+        }
+        let pos = g + d - end;
+        toggle_bit(&mut words[k * wp..(k + 1) * wp], pos, &mut |p, on| {
+            on_flip(k, p, on)
+        });
+        g += 1;
+        if g >= total {
             return;
         }
     }
 }
+
+/// The SplitMix64 increment (the golden ratio in 64 bits).
+const GOLDEN: u64 = 0x9E37_79B9_7F4A_7C15;
 
 #[inline(always)]
 fn toggle_bit(words: &mut [u64], pos: usize, on_flip: &mut impl FnMut(usize, bool)) {
@@ -1187,7 +1227,7 @@ fn toggle_bit(words: &mut [u64], pos: usize, on_flip: &mut impl FnMut(usize, boo
     on_flip(pos, (*w >> (pos & 63)) & 1 == 1);
 }
 
-/// Geometric gaps drawn at once by [`flip_bits`].
+/// Geometric gaps drawn at once by [`flip_chunk`].
 const GAP_BATCH: usize = 16;
 
 fn weighted_prediction(preds: &[f32], weights: &[f64], n_out: usize, out: &mut [f32]) {

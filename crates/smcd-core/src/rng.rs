@@ -1,10 +1,11 @@
 //! Counter-derived random streams.
 //!
 //! Every random number the filter draws comes from a stream keyed by
-//! `(seed, domain, step, index)`: the index is the particle (for transitions and
-//! initialisation) or a fixed slot (for resampling). A stream is a xoshiro256++ generator
-//! seeded through SplitMix64 from a hash of the key, so results depend only on the key and
-//! never on how particles are split over threads. Both algorithms are fixed here (not taken
+//! `(seed, domain, step, index)`: the index is the particle (for initialisation), the
+//! fixed chunk of particles (for transitions) or a fixed slot (for resampling). A stream
+//! is a xoshiro256++ generator seeded through SplitMix64 from a hash of the key, or (for
+//! transitions, see [`Rng::stream_key`]) the SplitMix64 sequence from that hash, so
+//! results depend only on the key and never on how particles are split over threads. Both algorithms are fixed here (not taken
 //! from a crate whose algorithm may change between versions), so a seed reproduces across
 //! releases and platforms.
 
@@ -54,8 +55,13 @@ impl Rng {
 
     /// The stream for `(seed, domain, step, index)`.
     pub fn stream(seed: u64, domain: Domain, step: u64, index: u64) -> Self {
-        let k = splitmix64(seed ^ splitmix64(domain as u64 ^ splitmix64(step ^ splitmix64(index))));
-        Self::from_seed(k)
+        Self::from_seed(Self::stream_key(seed, domain, step, index))
+    }
+
+    /// The 64-bit key of the stream for `(seed, domain, step, index)`: the state of a
+    /// SplitMix64 sequence where the filter draws counter-indexed uniforms.
+    pub fn stream_key(seed: u64, domain: Domain, step: u64, index: u64) -> u64 {
+        splitmix64(seed ^ splitmix64(domain as u64 ^ splitmix64(step ^ splitmix64(index))))
     }
 
     /// The next 64 random bits.

@@ -1,6 +1,9 @@
 //! The filter adapts: observations come from the network under a hidden "true" mask; after
 //! some steps the MMSE-mask prediction error on new inputs is far below the eval-mode error
-//! (a median over seeds below 0.3 of it).
+//! (a median over 15 seeds below 0.3 of it with the mask on the last hidden layer, below
+//! 0.5 with masks on both). Over 99 seeds the medians are about 0.09 and 0.3, with
+//! quartiles 0.03–0.18 and 0.18–0.5: single seeds vary widely, so the claim is about the
+//! median, with a margin of a few standard errors of a 15-seed median.
 
 mod common;
 
@@ -52,10 +55,10 @@ fn adapt(spec: MaskSpec, seed: u64) -> (f64, f64) {
     (err_smcd / 400.0, err_eval / 400.0)
 }
 
-/// Median over seeds of (SMCD error / eval-mode error): one seed's hidden mask can be hard
-/// to find in 150 steps, so the claim is about the typical case.
+/// Median over 15 seeds of (SMCD error / eval-mode error): one seed's hidden mask can be
+/// hard to find in 150 steps, so the claim is about the typical case.
 fn median_ratio(spec: MaskSpec) -> f64 {
-    let mut r: Vec<f64> = (1..=7)
+    let mut r: Vec<f64> = (1..=15)
         .map(|seed| {
             let (smcd, eval) = adapt(spec.clone(), seed);
             smcd / eval
@@ -63,7 +66,7 @@ fn median_ratio(spec: MaskSpec) -> f64 {
         .collect();
     r.sort_by(f64::total_cmp);
     eprintln!("{spec:?}: ratios {r:.3?}");
-    r[3]
+    r[7]
 }
 
 #[test]
@@ -75,5 +78,5 @@ fn mmse_prediction_beats_eval_mode_last_layout() {
 #[test]
 fn mmse_prediction_beats_eval_mode_all_layout() {
     let r = median_ratio(MaskSpec::All);
-    assert!(r < 0.3, "median SMCD / eval-mode MSE {r}");
+    assert!(r < 0.5, "median SMCD / eval-mode MSE {r}");
 }

@@ -10,7 +10,7 @@ use crate::kernels::{accumulate_word, with_simd};
 use crate::mlp::{Mask, MaskedMlp, Workspace};
 use crate::resample::{Resampling, resample};
 use crate::rng::{Domain, Rng, ln_unit, splitmix64};
-use crate::team::{Disjoint, Team, run_items, with_team};
+use crate::team::{Disjoint, Team, run_items, run_team};
 
 /// Particles per work unit. Fixed, so that the particle batches handed to the matrix
 /// products (and hence every rounding) are the same whatever the number of threads.
@@ -621,11 +621,7 @@ impl SmcdFilter {
         check_finite_f32("input", x)?;
         check_finite_f32("observation", z)?;
         self.ensure_slots();
-        #[cfg(feature = "parallel")]
-        if rayon::current_thread_index().is_none() && rayon::current_num_threads() > 1 {
-            return crate::team::with_external_team(|team| self.step_on(team, x, z));
-        }
-        with_team(|team| self.step_on(team, x, z))
+        run_team(|team| self.step_on(team, x, z))
     }
 
     /// The step proper, its parallel parts run on `team`.

@@ -179,6 +179,7 @@ pub(crate) fn rows_dot_par(
         && rows >= 128
         && rayon::current_num_threads() > 1
         && rayon::current_thread_index().is_some()
+        && !crate::team::in_team_item()
     {
         use rayon::prelude::*;
         const BLOCK: usize = 64;
@@ -416,12 +417,31 @@ impl<const K: usize> pulp::WithSimd for Panels<'_, K> {
 }
 
 /// `dst = lhs · rhs` as faer GEMMs over fixed blocks of `MATMUL_BLOCK` rows of `dst`,
-/// run in parallel with rayon when the product is large. The blocks depend only on the
-/// shapes, never on the number of threads, so the result is bit-identical for any pool.
+/// run in parallel with rayon when the product is large (and this is not an item of a
+/// team, see [`crate::team::in_team_item`]). The blocks depend only on the shapes, never
+/// on the number of threads, so the result is bit-identical for any pool.
 pub(crate) fn matmul_rows(dst: MatMut<'_, f32>, lhs: MatRef<'_, f32>, rhs: MatRef<'_, f32>) {
     let (m, n) = (dst.nrows(), dst.ncols());
     let k = lhs.ncols();
     if m >= 2 * MATMUL_BLOCK && m * n * k >= 1 << 20 {
+        if crate::team::in_team_item() {
+            // The same blocks, in order on this thread.
+            let mut dst = dst;
+            let mut r0 = 0;
+            while r0 < m {
+                let r = (m - r0).min(MATMUL_BLOCK);
+                matmul(
+                    dst.as_mut().subrows_mut(r0, r),
+                    Accum::Replace,
+                    lhs.subrows(r0, r),
+                    rhs,
+                    1.0f32,
+                    Par::Seq,
+                );
+                r0 += r;
+            }
+            return;
+        }
         split_rows(dst, lhs, rhs);
     } else {
         matmul(dst, Accum::Replace, lhs, rhs, 1.0f32, Par::Seq);

@@ -611,12 +611,17 @@ impl MaskedMlp {
         if batch == 0 {
             return Err(shape("batch size", "> 0", 0));
         }
-        Ok(self.loss_and_grad_checked(x, y, batch, mask, grads, ws))
+        Ok(self.loss_and_grad_checked(x, y, batch, mask, grads, ws, usize::MAX))
     }
 
     /// [`MaskedMlp::loss_and_grad`] on input already checked: shapes match, values are
     /// finite, masks lie in [0, 1] and `batch > 0` (the trainer's own minibatches, drawn
     /// from a validated dataset with masks it made).
+    ///
+    /// The weight gradient of a layer with at least `defer_from` weights is not formed:
+    /// its `dZ` is kept instead ([`Workspace::kept_dz`]), for the caller to form the
+    /// gradient block by block where it uses it.
+    #[allow(clippy::too_many_arguments)]
     pub(crate) fn loss_and_grad_checked(
         &self,
         x: &[f32],
@@ -625,6 +630,7 @@ impl MaskedMlp {
         mask: Mask<'_>,
         grads: &mut Gradients,
         ws: &mut Workspace,
+        defer_from: usize,
     ) -> f32 {
         self.forward_store(x, batch, mask, ws);
         let n_layers = self.layers.len();
@@ -648,12 +654,24 @@ impl MaskedMlp {
                 &ws.a[l - 1][..layer.n_in * batch]
             };
             let dz = &ws.dz_a[..layer.n_out * batch];
-            // dW = dZ · Aᵀ
-            matmul_rows(
-                MatMut::from_row_major_slice_mut(&mut grads.weights[l], layer.n_out, layer.n_in),
-                MatRef::from_column_major_slice(dz, layer.n_out, batch),
-                MatRef::from_column_major_slice(input, layer.n_in, batch).transpose(),
-            );
+            if layer.weight.len() >= defer_from {
+                if ws.dz_kept.len() <= l {
+                    ws.dz_kept.resize_with(l + 1, Vec::new);
+                }
+                grow(&mut ws.dz_kept[l], dz.len());
+                ws.dz_kept[l][..dz.len()].copy_from_slice(dz);
+            } else {
+                // dW = dZ · Aᵀ
+                matmul_rows(
+                    MatMut::from_row_major_slice_mut(
+                        &mut grads.weights[l],
+                        layer.n_out,
+                        layer.n_in,
+                    ),
+                    MatRef::from_column_major_slice(dz, layer.n_out, batch),
+                    MatRef::from_column_major_slice(input, layer.n_in, batch).transpose(),
+                );
+            }
             let db = &mut grads.biases[l];
             db.fill(0.0);
             for b in 0..batch {
@@ -814,9 +832,22 @@ pub struct Workspace {
     pub(crate) jac_a: Vec<f32>,
     jac_b: Vec<f32>,
     rows_scratch: Vec<f32>,
+    /// Per layer, the `dZ` kept by a deferred weight gradient (`n_out × batch`).
+    dz_kept: Vec<Vec<f32>>,
 }
 
 impl Workspace {
+    /// Layer `l`'s `dZ` (`n_out × batch`, column per sample) as kept by the last
+    /// [`MaskedMlp::loss_and_grad_checked`] that deferred its weight gradient.
+    pub(crate) fn kept_dz(&self, l: usize) -> &[f32] {
+        &self.dz_kept[l]
+    }
+
+    /// The input of layer `l > 0` in the last forward pass (`n_in × batch`).
+    pub(crate) fn layer_input(&self, l: usize) -> &[f32] {
+        &self.a[l - 1]
+    }
+
     fn ensure(&mut self, model: &MaskedMlp, batch: usize) {
         let n = model.layers.len();
         if self.z.len() < n {

@@ -1,8 +1,11 @@
 //! First-order optimisers over a [`MaskedMlp`]'s parameters.
 
+use std::sync::Mutex;
+
 use serde::{Deserialize, Serialize};
 
 use crate::mlp::{Gradients, MaskedMlp};
+use crate::team::{Disjoint, Team, run_items};
 
 /// Which optimiser.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -39,7 +42,7 @@ impl TrainableLayers {
 pub struct Optimizer {
     kind: OptimizerKind,
     layers: TrainableLayers,
-    m: Gradients,
+    pub(crate) m: Gradients,
     v: Gradients,
     t: u64,
 }
@@ -79,82 +82,188 @@ impl Optimizer {
 
     /// One update `θ ← θ - lr · step(grads)`.
     pub fn step(&mut self, model: &mut MaskedMlp, grads: &Gradients, lr: f32) {
-        self.step_mixed(model, [(grads, 1.0), (grads, 0.0)], lr);
+        self.step_mixed(model, [(grads, 1.0), (grads, 0.0)], lr, None, None);
     }
 
     /// [`Optimizer::step`] on the gradient `wa · a + wb · b`, formed element by element
     /// inside the update (the trainer's two half-batch gradients, without a pass that
-    /// writes their mix first). `1 · a + 0 · b` is exactly `a`.
+    /// writes their mix first). `1 · a + 0 · b` is exactly `a`. The weights of layers
+    /// with at least `deferred.from` entries take their gradient from `deferred.rows`
+    /// instead, a block of rows at a time, formed and used inside the block's item.
     pub(crate) fn step_mixed(
         &mut self,
         model: &mut MaskedMlp,
         parts: [(&Gradients, f32); 2],
         lr: f32,
+        team: Option<&Team>,
+        deferred: Option<&Deferred<'_>>,
     ) {
         let [(ga, wa), (gb, wb)] = parts;
         self.t += 1;
         let n_layers = model.layers().len();
-        let t = self.t as i32;
-        let bc1 = 1.0 - BETA1.powi(t);
-        let bc2 = 1.0 - BETA2.powi(t);
-        if self.kind == OptimizerKind::Sgd {
-            for (l, (w, b)) in model.params_mut().enumerate() {
-                if !self.layers.includes(l, n_layers) {
-                    continue;
-                }
-                for (p, a, b) in [
-                    (w, &ga.weights[l], &gb.weights[l]),
-                    (b, &ga.biases[l], &gb.biases[l]),
-                ] {
-                    let mix = Mix { a, wa, b, wb };
-                    for (i, p) in p.iter_mut().enumerate() {
-                        *p -= lr * mix.at(i);
-                    }
-                }
-            }
-            return;
-        }
-        let mut blocks = Vec::new();
-        let moments = (self.m.weights.iter_mut().zip(self.v.weights.iter_mut()))
+        let adam_kind = self.kind == OptimizerKind::Adam;
+        let (step_size, inv_bc2) = if adam_kind {
+            let t = self.t as i32;
+            (lr / (1.0 - BETA1.powi(t)), 1.0 / (1.0 - BETA2.powi(t)))
+        } else {
+            (lr, 0.0)
+        };
+        let widths: Vec<usize> = model.layers().iter().map(|l| l.n_in()).collect();
+        // SGD keeps no moments: its blocks get empty ones.
+        let mut moments = self
+            .m
+            .weights
+            .iter_mut()
+            .zip(self.v.weights.iter_mut())
             .zip(self.m.biases.iter_mut().zip(self.v.biases.iter_mut()));
-        for (l, ((w, b), ((mw, vw), (mb, vb)))) in model.params_mut().zip(moments).enumerate() {
+        let mut blocks = Vec::new();
+        let mut total = 0usize;
+        for (l, (w, b)) in model.params_mut().enumerate() {
+            let ((mw, vw), (mb, vb)): (Moments<'_>, Moments<'_>) = match moments.next() {
+                Some(((mw, vw), (mb, vb))) if adam_kind => ((mw, vw), (mb, vb)),
+                _ => ((&mut [], &mut []), (&mut [], &mut [])),
+            };
             if !self.layers.includes(l, n_layers) {
                 continue;
             }
+            let defer = deferred.filter(|d| w.len() >= d.from);
             let tensors = [
-                (w, &ga.weights[l], &gb.weights[l], mw, vw),
-                (b, &ga.biases[l], &gb.biases[l], mb, vb),
+                (w, &ga.weights[l], &gb.weights[l], mw, vw, defer),
+                (b, &ga.biases[l], &gb.biases[l], mb, vb, None),
             ];
-            for (p, a, b, m, v) in tensors {
+            for (mut p, a, b, mut m, mut v, defer) in tensors {
                 let g = Mix { a, wa, b, wb };
-                for (i, ((p, m), v)) in p
-                    .chunks_mut(ADAM_BLOCK)
-                    .zip(m.chunks_mut(ADAM_BLOCK))
-                    .zip(v.chunks_mut(ADAM_BLOCK))
-                    .enumerate()
-                {
-                    let lo = i * ADAM_BLOCK;
-                    let hi = lo + p.len();
-                    blocks.push((p, g.range(lo..hi), m, v));
+                let per = match defer {
+                    Some(_) => widths[l] * (DEFER_BLOCK / widths[l]).max(1),
+                    None => ADAM_BLOCK,
+                };
+                total += p.len();
+                let mut lo = 0;
+                while !p.is_empty() {
+                    let n = per.min(p.len());
+                    let (pc, mc, vc) = (take(&mut p, n), take(&mut m, n), take(&mut v, n));
+                    blocks.push(match defer {
+                        Some(_) => Block::Rows {
+                            p: pc,
+                            m: mc,
+                            v: vc,
+                            layer: l,
+                            row0: lo / widths[l],
+                        },
+                        None => Block::Mixed {
+                            p: pc,
+                            g: g.range(lo..lo + n),
+                            m: mc,
+                            v: vc,
+                        },
+                    });
+                    lo += n;
                 }
             }
         }
         // Every tensor's blocks in one parallel pass (element-wise: the split never
         // changes a result), so no thread idles between small tensors.
-        let (step_size, inv_bc2) = (lr / bc1, 1.0 / bc2);
-        #[cfg(feature = "parallel")]
-        {
-            use rayon::prelude::*;
-            blocks
-                .into_par_iter()
-                .for_each(|(p, g, m, v)| adam(p, g, m, v, step_size, inv_bc2));
-        }
-        #[cfg(not(feature = "parallel"))]
-        for (p, g, m, v) in blocks {
-            adam(p, g, m, v, step_size, inv_bc2);
-        }
+        let n = blocks.len();
+        let blocks = Disjoint::new(&mut blocks);
+        let update = |p: &mut [f32], g: Mix<'_>, m: &mut [f32], v: &mut [f32]| {
+            if adam_kind {
+                adam(p, g, m, v, step_size, inv_bc2);
+            } else {
+                for (i, p) in p.iter_mut().enumerate() {
+                    *p -= step_size * g.at(i);
+                }
+            }
+        };
+        // Without a team, rayon only pays for a large update (waking its workers costs
+        // tens of µs, more than a small model's whole update).
+        let parallel = total >= 1 << 16;
+        run_items(team, n, parallel, &|i| {
+            // SAFETY: item `i` takes block `i` alone.
+            match &mut unsafe { blocks.piece(i, 1) }[0] {
+                Block::Mixed { p, g, m, v } => update(p, *g, m, v),
+                Block::Rows {
+                    p,
+                    m,
+                    v,
+                    layer,
+                    row0,
+                } => {
+                    let d = deferred.expect("row blocks only come with a deferred gradient");
+                    let mut slot = lock_slot(d.slots);
+                    crate::mlp::grow(&mut slot, p.len());
+                    let g = &mut slot[..p.len()];
+                    (d.rows)(*layer, *row0, g);
+                    let g: &[f32] = g;
+                    update(
+                        p,
+                        Mix {
+                            a: g,
+                            wa: 1.0,
+                            b: g,
+                            wb: 0.0,
+                        },
+                        m,
+                        v,
+                    );
+                }
+            }
+        });
     }
 }
+
+/// Weight gradients formed inside [`Optimizer::step_mixed`]'s items: `rows(layer, row0,
+/// out)` writes rows `row0 ..` of `layer`'s weight gradient (row-major, `out.len()` a
+/// multiple of the row length) into `out`, a buffer of `slots` (one per thread, reused).
+pub(crate) struct Deferred<'a> {
+    /// Layers with at least this many weights take their gradient from `rows`.
+    pub(crate) from: usize,
+    pub(crate) rows: &'a (dyn Fn(usize, usize, &mut [f32]) + Sync),
+    pub(crate) slots: &'a [Mutex<Vec<f32>>],
+}
+
+/// A tensor's first and second moments (empty for SGD).
+type Moments<'a> = (&'a mut [f32], &'a mut [f32]);
+
+/// One work item of [`Optimizer::step_mixed`].
+enum Block<'a> {
+    /// Elements of a tensor with the mixed gradient at the same positions.
+    Mixed {
+        p: &'a mut [f32],
+        g: Mix<'a>,
+        m: &'a mut [f32],
+        v: &'a mut [f32],
+    },
+    /// Whole rows of a weight whose gradient is formed in the item.
+    Rows {
+        p: &'a mut [f32],
+        m: &'a mut [f32],
+        v: &'a mut [f32],
+        layer: usize,
+        row0: usize,
+    },
+}
+
+/// The first `n` elements of `s` (all of them if fewer), leaving the rest in `s`.
+fn take<'a>(s: &mut &'a mut [f32], n: usize) -> &'a mut [f32] {
+    let n = n.min(s.len());
+    let (a, b) = std::mem::take(s).split_at_mut(n);
+    *s = b;
+    a
+}
+
+/// This thread's buffer among `slots` (the last one for a thread outside the pool).
+fn lock_slot(slots: &[Mutex<Vec<f32>>]) -> std::sync::MutexGuard<'_, Vec<f32>> {
+    #[cfg(feature = "parallel")]
+    let i = rayon::current_thread_index().unwrap_or(slots.len() - 1) % slots.len();
+    #[cfg(not(feature = "parallel"))]
+    let i = 0;
+    // Each thread runs one item at a time; poisoning only follows a panic (a bug).
+    slots[i].lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// Weights per item of a deferred gradient (rounded to whole rows): 128 KiB, so a
+/// block's gradient stays in cache between being formed and being used.
+const DEFER_BLOCK: usize = 1 << 15;
 
 /// `wa · a[i] + wb · b[i]`.
 #[derive(Clone, Copy)]

@@ -103,15 +103,18 @@ impl Team {
         }
         // SAFETY: the claim succeeded, so the part is still running and its job alive.
         let work = unsafe { (*job).work };
+        let outer = IN_ITEM.replace(true);
         if let Err(payload) = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| work(item)))
         {
             *self.panic.lock().unwrap_or_else(|e| e.into_inner()) = Some(payload);
         }
+        IN_ITEM.set(outer);
         self.done.fetch_add(1, Ordering::Release);
         true
     }
 
     /// A helper's loop: take items of each part as it appears, until the driver finishes.
+    #[cfg_attr(not(feature = "parallel"), allow(dead_code))]
     fn help(&self) {
         let mut spins = 0u32;
         while !self.finished.load(Ordering::Acquire) {
@@ -122,6 +125,19 @@ impl Team {
             }
         }
     }
+}
+
+thread_local! {
+    /// Whether this thread is running an item of a team's part.
+    static IN_ITEM: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// Whether the calling thread is inside an item of a [`Team::run`]. Such an item must not
+/// hand work to rayon: the team's other threads spin in [`Team::help`] and take no rayon
+/// jobs, so the work would run on this thread anyway, or, from a thread outside the pool,
+/// wait for a worker that is serving the team.
+pub(crate) fn in_team_item() -> bool {
+    IN_ITEM.get()
 }
 
 fn wait(spins: &mut u32) {
@@ -151,6 +167,17 @@ pub(crate) fn with_team<R: Send>(driver: impl FnOnce(&Team) -> R + Send) -> R {
     #[cfg(not(feature = "parallel"))]
     let helpers = 0;
     join_helpers(&team, helpers, driver)
+}
+
+/// Run `driver` with a team of this thread and the pool's workers: [`with_team`] inside
+/// a pool, [`with_external_team`] outside one (when the pool has more than one thread),
+/// else a team of this thread alone.
+pub(crate) fn run_team<R: Send>(driver: impl FnOnce(&Team) -> R + Send) -> R {
+    #[cfg(feature = "parallel")]
+    if rayon::current_thread_index().is_none() && rayon::current_num_threads() > 1 {
+        return with_external_team(driver);
+    }
+    with_team(driver)
 }
 
 fn join_helpers<R: Send>(team: &Team, k: usize, driver: impl FnOnce(&Team) -> R + Send) -> R {

@@ -5,12 +5,17 @@
 //! in a fixed order, the large matrix products run over fixed blocks of rows, and dropout
 //! masks and shuffles come from streams keyed by `(seed, epoch, batch)`.
 
+use std::sync::Mutex;
+
+use faer::linalg::matmul::matmul;
+use faer::{Accum, MatMut, MatRef, Par};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result, check_finite_f32, check_len};
 use crate::mlp::{Activation, Gradients, Layer, Mask, MaskSpec, MaskedMlp, Workspace};
-use crate::optim::{Optimizer, OptimizerKind, TrainableLayers};
+use crate::optim::{Deferred, Optimizer, OptimizerKind, TrainableLayers};
 use crate::rng::{Domain, Rng};
+use crate::team::{Disjoint, Team, run_items, run_team};
 
 /// Training data: `x` is `len × n_in`, `y` is `len × n_out` (row-major), and samples
 /// `task_offsets[t] .. task_offsets[t + 1]` belong to task `t`.
@@ -219,11 +224,22 @@ struct Trainer {
     bx: Vec<f32>,
     by: Vec<f32>,
     masks: Vec<f32>,
-    /// Two fixed halves of every minibatch, one rayon task each.
+    /// Two fixed halves of every minibatch, one parallel item each.
     halves: [(Workspace, Gradients); 2],
     /// Weights of the two halves in the minibatch gradient.
     mix: [f32; 2],
+    /// Samples in each half of the last minibatch.
+    sizes: [usize; 2],
+    /// Every layer's `(n_in, n_out)`.
+    dims: Vec<(usize, usize)>,
+    /// Per-thread buffers of the deferred weight gradients (see [`Trainer::deferred`]).
+    slots: Vec<Mutex<Vec<f32>>>,
 }
+
+/// Layers with at least this many weights have their gradient formed block by block
+/// inside the optimiser's update ([`Deferred`]), over the whole minibatch: it never goes
+/// through memory as two half-batch gradients.
+const DEFER_FROM: usize = 1 << 16;
 
 impl Trainer {
     fn new(model: &MaskedMlp, batch: usize) -> Self {
@@ -236,6 +252,13 @@ impl Trainer {
                 (Workspace::default(), Gradients::zeros_like(model)),
             ],
             mix: [1.0, 0.0],
+            sizes: [0, 0],
+            dims: model
+                .layers()
+                .iter()
+                .map(|l| (l.n_in(), l.n_out()))
+                .collect(),
+            slots: (0..slot_count()).map(|_| Mutex::new(Vec::new())).collect(),
         }
     }
 
@@ -250,6 +273,7 @@ impl Trainer {
         data: &Dataset,
         idx: &[usize],
         rng: &mut Rng,
+        team: Option<&Team>,
     ) -> Result<f32> {
         let (n_in, n_out, d) = (data.n_in, data.n_out, model.mask_dim());
         let b = idx.len();
@@ -278,39 +302,106 @@ impl Trainer {
             };
             // Checked once: the dataset's values when it was made, the masks here, the
             // shapes by `check_data` and the trainer's own buffers.
-            model.loss_and_grad_checked(&bx[..n * n_in], &by[..n * n_out], n, mask, g, ws)
+            model.loss_and_grad_checked(
+                &bx[..n * n_in],
+                &by[..n * n_out],
+                n,
+                mask,
+                g,
+                ws,
+                DEFER_FROM,
+            )
         };
         let (bx0, bx1) = self.bx[..b * n_in].split_at_mut(h0 * n_in);
         let (by0, by1) = self.by[..b * n_out].split_at_mut(h0 * n_out);
         let (m0, m1) = self.masks[..b * d].split_at_mut(h0 * d);
-        let [(ws0, g0), (ws1, g1)] = &mut self.halves;
         if h0 == b {
+            let (ws0, g0) = &mut self.halves[0];
             self.mix = [1.0, 0.0];
+            self.sizes = [b, 0];
             return Ok(half(0, 0, b, (bx0, by0, m0), ws0, g0));
         }
-        #[cfg(feature = "parallel")]
-        let (l0, l1) = rayon::join(
-            || half(0, 0, h0, (bx0, by0, m0), ws0, g0),
-            || half(1, h0, b, (bx1, by1, m1), ws1, g1),
-        );
-        #[cfg(not(feature = "parallel"))]
-        let (l0, l1) = (
-            half(0, 0, h0, (bx0, by0, m0), ws0, g0),
-            half(1, h0, b, (bx1, by1, m1), ws1, g1),
-        );
+        let mut bufs = [(bx0, by0, m0), (bx1, by1, m1)];
+        let mut losses = [0.0f32; 2];
+        {
+            let (bufs, halves, out) = (
+                Disjoint::new(&mut bufs),
+                Disjoint::new(&mut self.halves),
+                Disjoint::new(&mut losses),
+            );
+            let bounds = [(0, h0), (h0, b)];
+            run_items(team, 2, true, &|k| {
+                // SAFETY: item `k` takes element `k` of each, disjoint from the other's.
+                let (buf, half_k, loss) =
+                    unsafe { (bufs.piece(k, 1), halves.piece(k, 1), out.piece(k, 1)) };
+                let (bx, by, m) = &mut buf[0];
+                let (ws, g) = &mut half_k[0];
+                let (lo, hi) = bounds[k];
+                loss[0] = half(k, lo, hi, (bx, by, m), ws, g);
+            });
+        }
+        let [l0, l1] = losses;
         let (w0, w1) = (h0 as f32 / b as f32, (b - h0) as f32 / b as f32);
         self.mix = [w0, w1];
+        self.sizes = [h0, b - h0];
         Ok(w0 * l0 + w1 * l1)
     }
 
     /// The minibatch gradient of the last [`Trainer::batch_grad`]: its two halves' gradients
-    /// with the weights that mix them.
+    /// with the weights that mix them (except the weights of deferred layers).
     fn grads(&self) -> [(&Gradients, f32); 2] {
         [
             (&self.halves[0].1, self.mix[0]),
             (&self.halves[1].1, self.mix[1]),
         ]
     }
+
+    /// Rows `row0 ..` of deferred layer `l`'s minibatch weight gradient into `out`
+    /// (row-major): `Σ_k mix_k · dZ_k[rows] · A_kᵀ` over the halves `k`.
+    fn weight_grad_rows(&self, l: usize, row0: usize, out: &mut [f32]) {
+        let (n_in, n_out) = self.dims[l];
+        let rows = out.len() / n_in;
+        let mut dst = MatMut::from_row_major_slice_mut(out, rows, n_in);
+        let mut first = 0;
+        let mut accum = Accum::Replace;
+        for k in 0..2 {
+            let nb = self.sizes[k];
+            if nb == 0 {
+                continue;
+            }
+            let ws = &self.halves[k].0;
+            let dz = MatRef::from_column_major_slice(&ws.kept_dz(l)[..n_out * nb], n_out, nb)
+                .subrows(row0, rows);
+            let input: &[f32] = if l == 0 {
+                &self.bx[first * n_in..(first + nb) * n_in]
+            } else {
+                &ws.layer_input(l)[..n_in * nb]
+            };
+            let a = MatRef::from_column_major_slice(input, n_in, nb).transpose();
+            matmul(dst.as_mut(), accum, dz, a, self.mix[k], Par::Seq);
+            accum = Accum::Add;
+            first += nb;
+        }
+    }
+
+    /// One optimiser step on the last minibatch's gradient.
+    fn update(&self, opt: &mut Optimizer, model: &mut MaskedMlp, lr: f32, team: &Team) {
+        let rows = |l: usize, row0: usize, out: &mut [f32]| self.weight_grad_rows(l, row0, out);
+        let deferred = Deferred {
+            from: DEFER_FROM,
+            rows: &rows,
+            slots: &self.slots,
+        };
+        opt.step_mixed(model, self.grads(), lr, Some(team), Some(&deferred));
+    }
+}
+
+/// Buffers for one thread each of the pool, plus one for a thread outside it.
+fn slot_count() -> usize {
+    #[cfg(feature = "parallel")]
+    return rayon::current_num_threads() + 1;
+    #[cfg(not(feature = "parallel"))]
+    1
 }
 
 /// Inverted-dropout training masks: each entry 1 with probability `1 - p`, else 0.
@@ -381,8 +472,13 @@ pub fn train_multitask(
         let mut seen = 0usize;
         for (bi, batch) in idx.chunks(config.batch_size).enumerate() {
             let mut mrng = Rng::stream(config.seed, Domain::User, epoch as u64, bi as u64);
-            let loss = trainer.batch_grad(model, data, batch, &mut mrng)?;
-            opt.step_mixed(model, trainer.grads(), config.lr);
+            // One team per minibatch: its halves and the update run on threads that stay
+            // awake between them.
+            let loss = run_team(|team| -> Result<f32> {
+                let loss = trainer.batch_grad(model, data, batch, &mut mrng, Some(team))?;
+                trainer.update(&mut opt, model, config.lr, team);
+                Ok(loss)
+            })?;
             total += f64::from(loss) * batch.len() as f64;
             seen += batch.len();
             progress(&TrainProgress {
@@ -450,8 +546,12 @@ pub fn train_reptile(
                         outer as u64,
                         (ie as u64) << 32 | bi as u64,
                     );
-                    let loss = trainer.batch_grad(&inner, data, batch, &mut mrng)?;
-                    sgd.step_mixed(&mut inner, trainer.grads(), config.inner_lr);
+                    let loss = run_team(|team| -> Result<f32> {
+                        let loss =
+                            trainer.batch_grad(&inner, data, batch, &mut mrng, Some(team))?;
+                        trainer.update(&mut sgd, &mut inner, config.inner_lr, team);
+                        Ok(loss)
+                    })?;
                     total += f64::from(loss) * batch.len() as f64;
                     seen += batch.len();
                     samples += batch.len();
@@ -518,4 +618,107 @@ pub fn evaluate_mse(
         i += b;
     }
     Ok((total / (range.len().max(1) * n_out) as f64) as f32)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A minibatch step of the trainer (two halves, the wide layer's gradient formed by
+    /// blocks inside the update) equals the plain one: the full-batch gradient of
+    /// `loss_and_grad` under the same masks, then `Optimizer::step`; the same on pools of
+    /// 1 and 2 threads, bit for bit.
+    #[test]
+    fn trainer_step_equals_full_batch_gradient_step() {
+        let model = init_mlp(&[2, 300, 300, 2], Activation::Relu, 0.5, MaskSpec::All, 1).unwrap();
+        assert!(model.layers()[1].weight().len() >= DEFER_FROM);
+        let mut rng = Rng::from_seed(2);
+        let n = 80;
+        let x: Vec<f32> = (0..2 * n).map(|_| rng.normal() as f32).collect();
+        let y: Vec<f32> = (0..2 * n).map(|_| rng.normal() as f32).collect();
+        let data = Dataset::single_task(x, y, 2, 2).unwrap();
+        // 37 samples: halves of 19 and 18, mixed by their sizes.
+        let idx: Vec<usize> = (0..37).map(|i| (i * 7) % n).collect();
+        let d = model.mask_dim();
+        let lr = 1e-2;
+        for kind in [OptimizerKind::Sgd, OptimizerKind::Adam] {
+            let step = |threads: usize| {
+                let pool = rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build()
+                    .unwrap();
+                pool.install(|| {
+                    let mut m = model.clone();
+                    let mut trainer = Trainer::new(&m, 64);
+                    let mut opt = Optimizer::new(kind, TrainableLayers::All, &m);
+                    run_team(|team| {
+                        let mut r = Rng::from_seed(3);
+                        trainer
+                            .batch_grad(&m, &data, &idx, &mut r, Some(team))
+                            .unwrap();
+                        trainer.update(&mut opt, &mut m, lr, team);
+                    });
+                    let masks = trainer.masks[..idx.len() * d].to_vec();
+                    (m, opt, masks)
+                })
+            };
+            let (m1, opt1, masks) = step(2);
+            let (m1b, opt1b, _) = step(1);
+            assert_eq!(m1, m1b, "{kind:?}: 1 and 2 threads differ");
+            assert_eq!(opt1.m, opt1b.m);
+
+            let mut m2 = model.clone();
+            let mut opt2 = Optimizer::new(kind, TrainableLayers::All, &m2);
+            let bx: Vec<f32> = idx
+                .iter()
+                .flat_map(|&i| data.x()[2 * i..2 * i + 2].to_vec())
+                .collect();
+            let by: Vec<f32> = idx
+                .iter()
+                .flat_map(|&i| data.y()[2 * i..2 * i + 2].to_vec())
+                .collect();
+            let mut g = Gradients::zeros_like(&m2);
+            let mut ws = Workspace::default();
+            m2.loss_and_grad(
+                &bx,
+                &by,
+                idx.len(),
+                Mask::PerSample(&masks),
+                &mut g,
+                &mut ws,
+            )
+            .unwrap();
+            opt2.step(&mut m2, &g, lr);
+            // SGD: the parameters; Adam: the first moments, (1 - β1) times the gradient
+            // (its first update is about ±lr whatever the gradient's size).
+            let (got, want): (Vec<f32>, Vec<f32>) = match kind {
+                OptimizerKind::Sgd => (flat_params(&m1), flat_params(&m2)),
+                OptimizerKind::Adam => (flat_grads(&opt1.m), flat_grads(&opt2.m)),
+            };
+            let scale = want.iter().fold(0.0f32, |a, v| a.max(v.abs()));
+            assert!(scale > 0.0);
+            for (i, (a, b)) in got.iter().zip(&want).enumerate() {
+                assert!(
+                    (a - b).abs() <= 1e-5 * scale,
+                    "{kind:?}, entry {i}: {a} vs {b} (scale {scale})"
+                );
+            }
+        }
+    }
+
+    fn flat_params(m: &MaskedMlp) -> Vec<f32> {
+        m.layers()
+            .iter()
+            .flat_map(|l| l.weight().iter().chain(l.bias()).copied())
+            .collect()
+    }
+
+    fn flat_grads(g: &Gradients) -> Vec<f32> {
+        g.weights
+            .iter()
+            .chain(&g.biases)
+            .flatten()
+            .copied()
+            .collect()
+    }
 }

@@ -209,13 +209,31 @@ impl Engine {
                 );
             }
             let (value, tangents) = dst.split_at_mut(layer.n_out);
-            for j in 0..layer.n_out {
-                let z = value[j] + layer.bias[j];
-                value[j] = model.activation.apply(z);
-                if cols > 1 {
-                    let d = model.activation.derivative(z);
-                    for t in 0..cols - 1 {
-                        tangents[t * layer.n_out + j] *= d;
+            if model.activation == Activation::Relu {
+                // The same values, in loops that vectorise: the tangents are kept where
+                // the pre-activation is positive (derivative 1), zeroed elsewhere.
+                let n = layer.n_out;
+                for t in 0..cols - 1 {
+                    for ((g, &v), &b) in tangents[t * n..(t + 1) * n]
+                        .iter_mut()
+                        .zip(&*value)
+                        .zip(&layer.bias)
+                    {
+                        *g = if v + b > 0.0 { *g } else { 0.0 };
+                    }
+                }
+                for (v, &b) in value.iter_mut().zip(&layer.bias) {
+                    *v = (*v + b).max(0.0);
+                }
+            } else {
+                for j in 0..layer.n_out {
+                    let z = value[j] + layer.bias[j];
+                    value[j] = model.activation.apply(z);
+                    if cols > 1 {
+                        let d = model.activation.derivative(z);
+                        for t in 0..cols - 1 {
+                            tangents[t * layer.n_out + j] *= d;
+                        }
                     }
                 }
             }

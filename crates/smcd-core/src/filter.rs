@@ -577,8 +577,8 @@ impl SmcdFilter {
 
     /// Step through the rows of `xs` (`T × n_in`) and `zs` (`T × n_out`), passing each
     /// step's index and report to `on_step`. Stops at the first error, which is returned;
-    /// the steps before it stay applied (and were reported). Called from outside a rayon
-    /// pool, the whole run is handed to one of the global pool's workers once.
+    /// the steps before it stay applied (and were reported). The whole run is one team of
+    /// threads (see [`SmcdFilter::step`]), so no thread sleeps between its steps.
     pub fn run(
         &mut self,
         xs: &[f32],
@@ -598,30 +598,33 @@ impl SmcdFilter {
             xs.len() / n_in * n_out,
             zs.len(),
         )?;
-        let mut all = || {
+        // One team for the whole run: its threads stay together between steps.
+        run_team(|team| {
             for (t, (x, z)) in xs
                 .chunks_exact(n_in)
                 .zip(zs.chunks_exact(n_out))
                 .enumerate()
             {
-                on_step(t, self.step_in_pool(x, z)?);
+                self.check_step_input(x, z)?;
+                on_step(t, self.step_on(team, x, z)?);
             }
             Ok(())
-        };
-        #[cfg(feature = "parallel")]
-        if rayon::current_thread_index().is_none() && rayon::current_num_threads() > 1 {
-            return rayon::scope(|_| all());
-        }
-        all()
+        })
     }
 
     fn step_in_pool(&mut self, x: &[f32], z: &[f32]) -> Result<StepReport> {
+        self.check_step_input(x, z)?;
+        run_team(|team| self.step_on(team, x, z))
+    }
+
+    /// A step's input checks, and the per-thread buffers for the current pool.
+    fn check_step_input(&mut self, x: &[f32], z: &[f32]) -> Result<()> {
         check_len("input length (n_in)", self.model.n_in(), x.len())?;
         check_len("observation length (n_out)", self.model.n_out(), z.len())?;
         check_finite_f32("input", x)?;
         check_finite_f32("observation", z)?;
         self.ensure_slots();
-        run_team(|team| self.step_on(team, x, z))
+        Ok(())
     }
 
     /// The step proper, its parallel parts run on `team`.

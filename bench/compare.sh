@@ -17,7 +17,9 @@ if [ ! -x "$PEERS_PY" ]; then
   python3 -m venv "$(dirname "$(dirname "$PEERS_PY")")"
   "$PEERS_PY" -m pip install -q numpy jax
 fi
-cargo build --release -q -p smcd-cli -p smcd-core --example train_throughput
+# Two builds: a target filter such as `--example` would apply to every package named.
+cargo build --release -q -p smcd-cli
+cargo build --release -q -p smcd-core --example train_throughput
 smcd=target/release/smcd
 echo "== machine: $(nproc) cores, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs); load $(cut -d' ' -f1-3 /proc/loadavg)"
 for masked in all last; do

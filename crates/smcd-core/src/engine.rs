@@ -25,7 +25,7 @@ use crate::kernels::{
     PanelScratch, bias_relu_mask, dot, pack_panels, panel_dot_par, rows_dot_par, unpack_bits,
 };
 use crate::mlp::{Activation, MaskedMlp, Workspace, grow};
-use crate::team::Team;
+use crate::team::{Disjoint, Team, run_items};
 
 /// Per-thread scratch for one chunk of particles.
 #[derive(Debug, Default)]
@@ -267,28 +267,51 @@ impl Engine {
                 }
             }
         } else if self.lut_case {
-            // Table [group][pattern][out] of Σ_{bits b of pattern} fold_j W[:, j].
+            // Table [group][pattern][out] of Σ_{bits b of pattern} fold_j W[:, j], built by
+            // doubling (the patterns with bit b set are those without it plus bit b's
+            // term), groups in parallel on the team.
             self.lut_bits = if rows >= 256 { 8 } else { 4 };
             let bits = self.lut_bits;
-            let patterns = 1usize << bits;
+            let per = (1usize << bits) * n;
             let groups = self.w0.div_ceil(bits);
-            grow(&mut self.lut, groups * patterns * n);
-            for g in 0..groups {
-                let table = &mut self.lut[g * patterns * n..(g + 1) * patterns * n];
-                table[..n].fill(0.0);
-                for p in 1..patterns {
-                    let j = g * bits + p.trailing_zeros() as usize;
-                    let prev = p & (p - 1);
-                    for o in 0..n {
-                        let v = if j < self.w0 {
-                            self.w_next_t[j * n + o] * self.fold[j]
+            grow(&mut self.lut, groups * per);
+            let (w_next_t, fold, w0) = (&self.w_next_t, &self.fold, self.w0);
+            let lut = Disjoint::new(&mut self.lut[..groups * per]);
+            let items = groups.div_ceil(LUT_GROUPS_PER_ITEM);
+            run_items(team, items, items > 1, &|it| {
+                let g0 = it * LUT_GROUPS_PER_ITEM;
+                let g1 = (g0 + LUT_GROUPS_PER_ITEM).min(groups);
+                // SAFETY: item `it` writes the tables of groups `g0 .. g1` alone.
+                let tables = unsafe { lut.piece(g0 * per, (g1 - g0) * per) };
+                let mut term = [0.0f32; 8];
+                for (g, table) in (g0..).zip(tables.chunks_exact_mut(per)) {
+                    table[..n].fill(0.0);
+                    for b in 0..bits {
+                        let j = g * bits + b;
+                        let half = (1usize << b) * n;
+                        let (lo, hi) = table[..2 * half].split_at_mut(half);
+                        if j >= w0 {
+                            hi.copy_from_slice(lo);
+                        } else if n <= 8 {
+                            for (t, &w) in term.iter_mut().zip(&w_next_t[j * n..(j + 1) * n]) {
+                                *t = w * fold[j];
+                            }
+                            for (h, l) in hi.chunks_exact_mut(n).zip(lo.chunks_exact(n)) {
+                                for ((h, &l), &t) in h.iter_mut().zip(l).zip(&term) {
+                                    *h = l + t;
+                                }
+                            }
                         } else {
-                            0.0
-                        };
-                        table[p * n + o] = table[prev * n + o] + v;
+                            let w = &w_next_t[j * n..(j + 1) * n];
+                            for (h, l) in hi.chunks_exact_mut(n).zip(lo.chunks_exact(n)) {
+                                for ((h, &l), &w) in h.iter_mut().zip(l).zip(w) {
+                                    *h = l + w * fold[j];
+                                }
+                            }
+                        }
                     }
                 }
-            }
+            });
         } else {
             for (c, &j) in self.active.iter().enumerate() {
                 let f = self.fold[j as usize];
@@ -568,3 +591,6 @@ impl Engine {
 
 /// Below this many mask sets to evaluate from scratch, the table case builds no table.
 const LUT_MIN_SETS: usize = 32;
+
+/// Groups of mask bits per parallel item of the table build.
+const LUT_GROUPS_PER_ITEM: usize = 32;

@@ -670,6 +670,15 @@ impl SmcdFilter {
                 let first = c * CHUNK;
                 let mut logged = 0usize;
                 let count = back.len() / wp;
+                let at = ChunkFlips {
+                    wp,
+                    count,
+                    d,
+                    flip,
+                    seed,
+                    step,
+                    chunk: c as u64,
+                };
                 for (k, words) in back.chunks_exact_mut(wp).enumerate() {
                     words.copy_from_slice(front.particle(first + k));
                 }
@@ -684,7 +693,6 @@ impl SmcdFilter {
                         let slot = slot_of[first + k] as usize;
                         col.copy_from_slice(&base[slot * rows..(slot + 1) * rows]);
                     }
-                    let c64 = c as u64;
                     with_simd(
                         #[inline(always)]
                         || {
@@ -703,13 +711,7 @@ impl SmcdFilter {
                                 };
                                 flip_chunk(
                                     back,
-                                    wp,
-                                    count,
-                                    d,
-                                    flip,
-                                    seed,
-                                    step,
-                                    c64,
+                                    at,
                                     #[inline(always)]
                                     |k, pos, on| {
                                         if k != cur {
@@ -724,13 +726,7 @@ impl SmcdFilter {
                             } else {
                                 flip_chunk(
                                     back,
-                                    wp,
-                                    count,
-                                    d,
-                                    flip,
-                                    seed,
-                                    step,
-                                    c64,
+                                    at,
                                     #[inline(always)]
                                     |k, pos, on| {
                                         engine.correct_bit(
@@ -758,7 +754,7 @@ impl SmcdFilter {
                 with_simd(
                     #[inline(always)]
                     || {
-                        flip_chunk(back, wp, count, d, flip, seed, step, c as u64, |_, _, _| {});
+                        flip_chunk(back, at, |_, _, _| {});
                     },
                 );
                 let back: &[u64] = back;
@@ -1150,18 +1146,20 @@ impl FlipProb {
 /// `(seed, Transition, step, chunk)`, each a function of its index alone, so they are
 /// drawn sixteen at a time in vector lanes.
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
 pub(crate) fn flip_chunk(
     words: &mut [u64],
-    wp: usize,
-    count: usize,
-    d: usize,
-    flip: FlipProb,
-    seed: u64,
-    step: u64,
-    chunk: u64,
+    at: ChunkFlips,
     mut on_flip: impl FnMut(usize, usize, bool),
 ) {
+    let ChunkFlips {
+        wp,
+        count,
+        d,
+        flip,
+        seed,
+        step,
+        chunk,
+    } = at;
     let FlipProb { q, inv_log } = flip;
     if q <= 0.0 || d == 0 {
         return;
@@ -1214,6 +1212,19 @@ pub(crate) fn flip_chunk(
             return;
         }
     }
+}
+
+/// Where [`flip_chunk`] works: `count` particles of `wp` words with `d` mask bits each,
+/// flipped with `flip` from the stream of `(seed, step, chunk)`.
+#[derive(Clone, Copy)]
+pub(crate) struct ChunkFlips {
+    pub(crate) wp: usize,
+    pub(crate) count: usize,
+    pub(crate) d: usize,
+    pub(crate) flip: FlipProb,
+    pub(crate) seed: u64,
+    pub(crate) step: u64,
+    pub(crate) chunk: u64,
 }
 
 /// The SplitMix64 increment (the golden ratio in 64 bits).

@@ -38,6 +38,9 @@ for masked in all last; do
 done
 echo "== training throughput d=512 batch 64 (train_peer.py configuration)"
 if [ -x "$TORCH_PY" ]; then "$TORCH_PY" ../shared/bench/train_peer.py --hidden 512 --batch 64; fi
+$smcd train --method multitask --hidden 512 --batch-size 64 --lr 1e-4 --tasks 100 \
+  --episodes 20 --episode-steps 10 --epochs 3 --out "${TMPDIR:-/tmp}/smcd-compare-train.safetensors" \
+  | grep -E "samples per second"
 target/release/examples/train_throughput --hidden 512 --batch 64
 if [ -x "$TORCH_PY" ] && [ -f bench/python_step.py ]; then
   echo "== the step from Python"

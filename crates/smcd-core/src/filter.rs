@@ -285,6 +285,8 @@ pub struct SmcdFilter {
     /// overflowed (then the mean rescans its masks).
     flip_log: Vec<u64>,
     flip_count: Vec<u32>,
+    /// Per chunk, the largest log-likelihood and the largest new log-weight of the step.
+    chunk_max: Vec<[f64; 2]>,
     flip_cap: usize,
     mean_acc: Vec<f64>,
     predict_ws: Workspace,
@@ -330,6 +332,7 @@ impl SmcdFilter {
             slots: Vec::new(),
             flip_log: Vec::new(),
             flip_count: vec![0; n.div_ceil(CHUNK)],
+            chunk_max: vec![[0.0; 2]; n.div_ceil(CHUNK)],
             flip_cap: 0,
             mean_acc: vec![0.0; 3 * words_per * 64],
             predict_ws: Workspace::default(),
@@ -766,43 +769,54 @@ impl SmcdFilter {
                     engine.finish(model, masks, count, preds, &mut s);
                 }
             };
+            // 3. Each chunk's log-likelihoods and new log-weights, as soon as its
+            // predictions are done (with the largest of each).
+            let (log_norm, inv_var, log_w) = (self.log_norm, &self.inv_var, &self.log_w);
+            let score = |first: usize, preds: &[f32], out: &mut [f64]| -> [f64; 2] {
+                let mut m = [f64::NEG_INFINITY; 2];
+                for (k, (y, o)) in preds.chunks_exact(n_out).zip(out.iter_mut()).enumerate() {
+                    let mut sq = 0.0;
+                    for ((&zo, &yo), &iv) in z.iter().zip(y).zip(inv_var) {
+                        let e = f64::from(zo) - f64::from(yo);
+                        sq += e * e * iv;
+                    }
+                    let ll = log_norm - 0.5 * sq;
+                    let ll = if ll.is_nan() { f64::NEG_INFINITY } else { ll };
+                    *o = log_w[first + k] + ll;
+                    m = [m[0].max(ll), m[1].max(*o)];
+                }
+                m
+            };
             let log_cap = self.flip_cap.max(1);
             for_each_chunk(
                 team,
-                &mut self.back.words,
-                wp,
-                &mut self.preds,
-                n_out,
-                &mut self.flip_log,
-                log_cap,
-                &mut self.flip_count,
+                ChunkOut {
+                    back: &mut self.back.words,
+                    wp,
+                    preds: &mut self.preds,
+                    n_out,
+                    log: &mut self.flip_log,
+                    log_cap,
+                    counts: &mut self.flip_count,
+                    log_w: &mut self.new_log_w,
+                    max: &mut self.chunk_max,
+                },
                 work,
+                score,
             );
         }
 
-        // 3. Log-likelihoods and normalisation in log space.
-        let mut max = f64::NEG_INFINITY;
-        for i in 0..n {
-            let y = &self.preds[i * n_out..(i + 1) * n_out];
-            let mut sq = 0.0;
-            for o in 0..n_out {
-                let e = f64::from(z[o]) - f64::from(y[o]);
-                sq += e * e * self.inv_var[o];
-            }
-            let ll = self.log_norm - 0.5 * sq;
-            let ll = if ll.is_nan() { f64::NEG_INFINITY } else { ll };
-            max = max.max(ll);
-            self.new_log_w[i] = self.log_w[i] + ll;
-        }
+        // Normalisation in log space.
+        let (max, lmax) = self
+            .chunk_max
+            .iter()
+            .fold((f64::NEG_INFINITY, f64::NEG_INFINITY), |(a, b), m| {
+                (a.max(m[0]), b.max(m[1]))
+            });
         if max == f64::NEG_INFINITY {
             return Err(Error::AllLikelihoodsNonFinite);
         }
         // One exponential per particle: w_i = e^{l_i - max} / Σ e^{l_j - max}.
-        let lmax = self
-            .new_log_w
-            .iter()
-            .copied()
-            .fold(f64::NEG_INFINITY, f64::max);
         let mut sum = 0.0;
         for (w, &l) in self.weights.iter_mut().zip(&self.new_log_w) {
             *w = (l - lmax).exp();
@@ -1053,40 +1067,62 @@ fn lock_slot(slots: &[Mutex<ChunkScratch>]) -> std::sync::MutexGuard<'_, ChunkSc
     slots[i].lock().unwrap_or_else(|e| e.into_inner())
 }
 
-/// Run `work(chunk index, back words, predictions, flip log, flip count)` over fixed
-/// chunks of `CHUNK` particles (each with `log_cap` entries of `log` and one count), on
-/// the step's team.
-#[allow(clippy::too_many_arguments)]
-fn for_each_chunk<F>(
-    team: &Team,
-    back: &mut [u64],
+/// The per-chunk outputs of a step's transition: the back masks (`wp` words per
+/// particle), predictions (`n_out` each), flip log (`log_cap` entries per chunk) and its
+/// counts, new log-weights, and the chunk's largest log-likelihood and log-weight.
+struct ChunkOut<'a> {
+    back: &'a mut [u64],
     wp: usize,
-    preds: &mut [f32],
+    preds: &'a mut [f32],
     n_out: usize,
-    log: &mut [u64],
+    log: &'a mut [u64],
     log_cap: usize,
-    counts: &mut [u32],
-    work: F,
-) where
+    counts: &'a mut [u32],
+    log_w: &'a mut [f64],
+    max: &'a mut [[f64; 2]],
+}
+
+/// Run `work(chunk index, back words, predictions, flip log, flip count)` over fixed
+/// chunks of `CHUNK` particles on the step's team, then, in the same item,
+/// `score(first particle, predictions, new log-weights)`, whose result is the chunk's
+/// entry of `out.max`.
+fn for_each_chunk<F, S>(team: &Team, out: ChunkOut<'_>, work: F, score: S)
+where
     F: Fn(usize, &mut [u64], &mut [f32], &mut [u64], &mut [u32]) + Sync,
+    S: Fn(usize, &[f32], &mut [f64]) -> [f64; 2] + Sync,
 {
+    let ChunkOut {
+        back,
+        wp,
+        preds,
+        n_out,
+        log,
+        log_cap,
+        counts,
+        log_w,
+        max,
+    } = out;
     let chunks = back.len().div_ceil(CHUNK * wp);
     let (b, p) = (Disjoint::new(back), Disjoint::new(preds));
     let (l, n) = (
         Disjoint::new(&mut log[..chunks * log_cap]),
         Disjoint::new(counts),
     );
+    let (w, m) = (Disjoint::new(log_w), Disjoint::new(max));
     team.run(chunks, &|c| {
         // SAFETY: chunk `c`'s pieces are disjoint from every other chunk's.
-        let (bc, pc, lc, nc) = unsafe {
+        let (bc, pc, lc, nc, wc, mc) = unsafe {
             (
                 b.piece(c * CHUNK * wp, CHUNK * wp),
                 p.piece(c * CHUNK * n_out, CHUNK * n_out),
                 l.piece(c * log_cap, log_cap),
                 n.piece(c, 1),
+                w.piece(c * CHUNK, CHUNK),
+                m.piece(c, 1),
             )
         };
         work(c, bc, pc, lc, nc);
+        mc[0] = score(c * CHUNK, pc, wc);
     });
 }
 
@@ -1143,8 +1179,8 @@ impl FlipProb {
 /// costs one draw per flip (plus one at its end) whatever the number of particles.
 /// `on_flip(particle, position, new value)` sees every flip, in increasing particle and
 /// position. The uniforms come from the SplitMix64 sequence keyed by
-/// `(seed, Transition, step, chunk)`, each a function of its index alone, so they are
-/// drawn sixteen at a time in vector lanes.
+/// `(seed, Transition, step, chunk)`, each a function of its index alone, so the gaps
+/// are computed in batches (in vector lanes), and the batch size changes no result.
 #[inline(always)]
 pub(crate) fn flip_chunk(
     words: &mut [u64],
@@ -1177,22 +1213,30 @@ pub(crate) fn flip_chunk(
     let key = Rng::stream_key(seed, Domain::Transition, step, chunk);
     let total = count * d;
     let mut gaps = [0.0f64; GAP_BATCH];
+    // Batches sized to the expected flips (results do not depend on the size: gap `i`
+    // is a function of `i`), so a chunk with few flips computes few gaps.
+    let expected = total as f64 * q;
+    let batch = ((expected * 1.25) as usize + 16)
+        .next_multiple_of(16)
+        .min(GAP_BATCH);
     let mut drawn = 0u64;
-    let mut next = GAP_BATCH;
+    let mut next = batch;
     // Global bit index `g` = `k · d + pos`; `end` is the end of particle `k`'s bits.
     let (mut g, mut k, mut end) = (0usize, 0usize, d);
     loop {
-        if next == GAP_BATCH {
-            for (i, gap) in gaps.iter_mut().enumerate() {
+        if next == batch {
+            // A batch of gaps in one pass that vectorises (hashes, logarithms, floors).
+            for (i, gap) in gaps[..batch].iter_mut().enumerate() {
                 let v = splitmix64(key.wrapping_add((drawn + i as u64).wrapping_mul(GOLDEN)));
                 // U = 2 - [1, 2) is uniform on (0, 1] in steps of 2^-52.
                 let u = 2.0 - f64::from_bits((v >> 12) | 0x3FF0_0000_0000_0000);
+                // ln U / ln(1 - q) ≥ 0; truncation is the floor (and saturates for
+                // huge gaps).
                 *gap = ln_unit(u) * inv_log;
             }
-            drawn += GAP_BATCH as u64;
+            drawn += batch as u64;
             next = 0;
         }
-        // ln U / ln(1 - q) ≥ 0; truncation is the floor (and saturates for huge gaps).
         let skip = gaps[next] as usize;
         next += 1;
         if skip >= total - g {
@@ -1237,8 +1281,8 @@ fn toggle_bit(words: &mut [u64], pos: usize, on_flip: &mut impl FnMut(usize, boo
     on_flip(pos, (*w >> (pos & 63)) & 1 == 1);
 }
 
-/// Geometric gaps drawn at once by [`flip_chunk`].
-const GAP_BATCH: usize = 16;
+/// Geometric gaps drawn at once by [`flip_chunk`] (a chunk at q = 0.01 takes about 1300).
+const GAP_BATCH: usize = 256;
 
 fn weighted_prediction(preds: &[f32], weights: &[f64], n_out: usize, out: &mut [f32]) {
     for o in 0..n_out {

@@ -23,8 +23,42 @@ fn meta_err(key: &str, reason: impl Into<String>) -> Error {
     }
 }
 
+/// `bytes` (a safetensors buffer) with its JSON header rewritten with every object's keys
+/// in sorted order: `safetensors` writes the metadata from a `HashMap`, whose order
+/// changes from one map to the next. The data and their offsets are untouched; the
+/// header keeps the format's padding to a multiple of 8 bytes.
+fn sorted_header(bytes: Vec<u8>) -> Vec<u8> {
+    fn sort(v: serde_json::Value) -> serde_json::Value {
+        match v {
+            serde_json::Value::Object(m) => {
+                let sorted: BTreeMap<String, serde_json::Value> =
+                    m.into_iter().map(|(k, v)| (k, sort(v))).collect();
+                serde_json::Value::Object(sorted.into_iter().collect())
+            }
+            other => other,
+        }
+    }
+    let n = u64::from_le_bytes(bytes[..8].try_into().expect("8 length bytes")) as usize;
+    let parsed = std::str::from_utf8(&bytes[8..8 + n])
+        .ok()
+        .and_then(|h| serde_json::from_str::<serde_json::Value>(h.trim_end()).ok());
+    let Some(header) = parsed else {
+        return bytes;
+    };
+    // `to_string` of a `Value` keeps the map's order: sorted here, whether or not
+    // serde_json preserves insertion order.
+    let mut text = sort(header).to_string().into_bytes();
+    text.resize(text.len().next_multiple_of(8), b' ');
+    let mut out = Vec::with_capacity(8 + text.len() + bytes.len() - 8 - n);
+    out.extend((text.len() as u64).to_le_bytes());
+    out.extend(text);
+    out.extend_from_slice(&bytes[8 + n..]);
+    out
+}
+
 impl MaskedMlp {
-    /// Serialise to safetensors bytes.
+    /// Serialise to safetensors bytes. The same model always gives the same bytes (the
+    /// header's keys are written in sorted order).
     pub fn to_safetensors_bytes(&self) -> Result<Vec<u8>> {
         let bytes: Vec<(String, Vec<u8>, Vec<usize>)> = self
             .layers
@@ -62,7 +96,7 @@ impl MaskedMlp {
             "mask_layout".to_string(),
             serde_json::Value::Array(layout).to_string(),
         );
-        Ok(safetensors::serialize(views, Some(meta))?)
+        Ok(sorted_header(safetensors::serialize(views, Some(meta))?))
     }
 
     /// Parse safetensors bytes written by [`MaskedMlp::to_safetensors_bytes`] (or any

@@ -6,7 +6,7 @@ mod common;
 use std::collections::HashMap;
 
 use common::random_model;
-use safetensors::{Dtype, tensor::TensorView};
+use safetensors::{Dtype, SafeTensors, tensor::TensorView};
 use smcd_core::{Activation, Error, MaskSpec, MaskedMlp};
 
 fn model() -> MaskedMlp {
@@ -52,6 +52,31 @@ fn build(
         .map(|(n, dt, s, b)| (n.clone(), TensorView::new(*dt, s.clone(), b).unwrap()))
         .collect();
     safetensors::serialize(views, meta).unwrap()
+}
+
+/// The same model gives the same bytes every time (the header's keys in sorted order),
+/// and the safetensors reader takes them.
+#[test]
+fn the_same_model_always_gives_the_same_bytes() {
+    let m = model();
+    let first = m.to_safetensors_bytes().unwrap();
+    for _ in 0..20 {
+        assert_eq!(m.to_safetensors_bytes().unwrap(), first);
+    }
+    let n = u64::from_le_bytes(first[..8].try_into().unwrap()) as usize;
+    assert_eq!(n % 8, 0);
+    let header = std::str::from_utf8(&first[8..8 + n]).unwrap();
+    let keys = ["activation", "dropout", "format", "mask_layout"];
+    let at: Vec<usize> = keys
+        .iter()
+        .map(|k| header.find(&format!("\"{k}\"")).unwrap())
+        .collect();
+    assert!(
+        at.windows(2).all(|w| w[0] < w[1]),
+        "metadata keys out of order: {header}"
+    );
+    let st = SafeTensors::deserialize(&first).unwrap();
+    assert_eq!(st.len(), 2 * m.layers().len());
 }
 
 #[test]

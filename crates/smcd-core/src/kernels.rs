@@ -215,8 +215,13 @@ pub(crate) fn rows_dot_par(
     rows_dot(w, rows, cols, x, k, out);
 }
 
-/// Rows per panel of a [`pack_panels`] weight.
-pub(crate) const PANEL: usize = 32;
+/// Rows per panel of a [`pack_panels`] weight: a column's piece of a panel is 512 bytes,
+/// so skipping a dead column skips 8 cache lines (with 32 rows, 2 lines, which the
+/// prefetchers fetched anyway). With the weight in cache, one thread's product with 57%
+/// dead columns took 46 µs against 121 µs with 32 rows, and 117 against 132 µs with
+/// every other column dead; within a filter step (the weight streamed from memory)
+/// the difference was within the machine's noise.
+pub(crate) const PANEL: usize = 128;
 
 /// A row-major `rows × cols` weight repacked into panels of `PANEL` rows: panel `b` holds,
 /// for each column `j`, rows `b·PANEL ..` of that column contiguously (`PANEL` floats,
@@ -320,7 +325,7 @@ impl PanelScratch {
 }
 
 /// Panels per parallel task of [`panel_dot_par`] (256 rows).
-const PANEL_GROUP: usize = 8;
+const PANEL_GROUP: usize = 2;
 
 #[inline(always)]
 fn panels_k<const K: usize>(
@@ -367,11 +372,12 @@ impl<const K: usize> pulp::WithSimd for Panels<'_, K> {
             n,
             dst,
         } = self;
-        // Vectors per panel column: 4 under AVX2, 2 under AVX-512; larger counts (no SIMD)
-        // take the scalar loop.
-        const MAXV: usize = 4;
+        // Vectors per panel column: 8 under AVX-512, 16 under AVX2, 32 with 128-bit SIMD,
+        // taken `SUB` at a time (each sub-block a pass over the live columns, its
+        // accumulators in registers); no SIMD takes the scalar loop.
+        const SUB: usize = 8;
         let lanes = S::as_simd_f32s(&[0.0f32; PANEL]).0.len();
-        if lanes == 0 || lanes > MAXV {
+        if lanes == 0 || lanes % SUB != 0 {
             for p in 0..n {
                 let panel = &packed[(p0 + p) * cols * PANEL..(p0 + p + 1) * cols * PANEL];
                 let mut acc = [[0.0f32; PANEL]; K];
@@ -380,7 +386,7 @@ impl<const K: usize> pulp::WithSimd for Panels<'_, K> {
                     for c in 0..K {
                         let xj = live_x[l * K + c];
                         for (a, &wv) in acc[c].iter_mut().zip(w) {
-                            *a += xj * wv;
+                            *a = xj.mul_add(wv, *a);
                         }
                     }
                 }
@@ -394,22 +400,26 @@ impl<const K: usize> pulp::WithSimd for Panels<'_, K> {
         let zero = simd.splat_f32s(0.0);
         for p in 0..n {
             let panel = &packed[(p0 + p) * cols * PANEL..(p0 + p + 1) * cols * PANEL];
-            let mut acc = [[zero; MAXV]; K];
-            for (l, &j) in live.iter().enumerate() {
-                let (w, _) = S::as_simd_f32s(&panel[j as usize * PANEL..(j as usize + 1) * PANEL]);
-                let xs = &live_x[l * K..(l + 1) * K];
-                for c in 0..K {
-                    let xj = simd.splat_f32s(xs[c]);
-                    for v in 0..MAXV.min(w.len()) {
-                        acc[c][v] = simd.mul_add_f32s(xj, w[v], acc[c][v]);
+            for v0 in (0..lanes).step_by(SUB) {
+                let mut acc = [[zero; SUB]; K];
+                for (l, &j) in live.iter().enumerate() {
+                    let (w, _) =
+                        S::as_simd_f32s(&panel[j as usize * PANEL..(j as usize + 1) * PANEL]);
+                    let w = &w[v0..v0 + SUB];
+                    let xs = &live_x[l * K..(l + 1) * K];
+                    for c in 0..K {
+                        let xj = simd.splat_f32s(xs[c]);
+                        for v in 0..SUB {
+                            acc[c][v] = simd.mul_add_f32s(xj, w[v], acc[c][v]);
+                        }
                     }
                 }
-            }
-            for c in 0..K {
-                let at = c * n * PANEL + p * PANEL;
-                let (out, _) = S::as_mut_simd_f32s(&mut dst[at..at + PANEL]);
-                for (o, a) in out.iter_mut().zip(acc[c]) {
-                    *o = a;
+                for c in 0..K {
+                    let at = c * n * PANEL + p * PANEL;
+                    let (out, _) = S::as_mut_simd_f32s(&mut dst[at..at + PANEL]);
+                    for (o, a) in out[v0..v0 + SUB].iter_mut().zip(acc[c]) {
+                        *o = a;
+                    }
                 }
             }
         }

@@ -232,7 +232,7 @@ struct Trainer {
     sizes: [usize; 2],
     /// Every layer's `(n_in, n_out)`.
     dims: Vec<(usize, usize)>,
-    /// Per-thread buffers of the deferred weight gradients (see [`Trainer::deferred`]).
+    /// Per-thread buffers of the deferred weight gradients (see [`Trainer::update`]).
     slots: Vec<Mutex<Vec<f32>>>,
 }
 

@@ -10,7 +10,7 @@ use crate::kernels::{accumulate_word, with_simd};
 use crate::mlp::{Mask, MaskedMlp, Workspace};
 use crate::resample::{Resampling, resample};
 use crate::rng::{Domain, Rng, ln_unit, splitmix64};
-use crate::team::{Disjoint, Team, run_items, run_team};
+use crate::team::{Disjoint, Team, lock_slot, run_items, run_team, slot_count};
 
 /// Particles per work unit. Fixed, so that the particle batches handed to the matrix
 /// products (and hence every rounding) are the same whatever the number of threads.
@@ -412,11 +412,7 @@ impl SmcdFilter {
     }
 
     fn ensure_slots(&mut self) {
-        // One per pool thread, and one for a caller outside the pool.
-        #[cfg(feature = "parallel")]
-        let want = rayon::current_num_threads().max(1) + 1;
-        #[cfg(not(feature = "parallel"))]
-        let want = 1;
+        let want = slot_count();
         while self.slots.len() < want {
             let mut s = ChunkScratch::default();
             s.ensure(&self.model, CHUNK);
@@ -1055,16 +1051,6 @@ impl SmcdFilter {
             }
         }
     }
-}
-
-fn lock_slot(slots: &[Mutex<ChunkScratch>]) -> std::sync::MutexGuard<'_, ChunkScratch> {
-    #[cfg(feature = "parallel")]
-    let i = rayon::current_thread_index().unwrap_or(slots.len() - 1) % slots.len();
-    #[cfg(not(feature = "parallel"))]
-    let i = 0;
-    // A worker runs one chunk at a time and chunks never call back into rayon, so the
-    // slot of the current thread is free; poisoning only follows a panic (a bug).
-    slots[i].lock().unwrap_or_else(|e| e.into_inner())
 }
 
 /// The per-chunk outputs of a step's transition: the back masks (`wp` words per

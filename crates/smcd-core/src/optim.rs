@@ -5,7 +5,7 @@ use std::sync::Mutex;
 use serde::{Deserialize, Serialize};
 
 use crate::mlp::{Gradients, MaskedMlp};
-use crate::team::{Disjoint, Team, run_items};
+use crate::team::{Disjoint, Team, lock_slot, run_items};
 
 /// Which optimiser.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -249,16 +249,6 @@ fn take<'a>(s: &mut &'a mut [f32], n: usize) -> &'a mut [f32] {
     let (a, b) = std::mem::take(s).split_at_mut(n);
     *s = b;
     a
-}
-
-/// This thread's buffer among `slots` (the last one for a thread outside the pool).
-fn lock_slot(slots: &[Mutex<Vec<f32>>]) -> std::sync::MutexGuard<'_, Vec<f32>> {
-    #[cfg(feature = "parallel")]
-    let i = rayon::current_thread_index().unwrap_or(slots.len() - 1) % slots.len();
-    #[cfg(not(feature = "parallel"))]
-    let i = 0;
-    // Each thread runs one item at a time; poisoning only follows a panic (a bug).
-    slots[i].lock().unwrap_or_else(|e| e.into_inner())
 }
 
 /// Weights per item of a deferred gradient (rounded to whole rows): 128 KiB, so a

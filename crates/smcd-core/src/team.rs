@@ -140,6 +140,26 @@ pub(crate) fn in_team_item() -> bool {
     IN_ITEM.get()
 }
 
+/// Per-thread buffers: one for each thread of the current pool, and one for a caller
+/// outside it (see [`lock_slot`]).
+pub(crate) fn slot_count() -> usize {
+    #[cfg(feature = "parallel")]
+    return rayon::current_num_threads().max(1) + 1;
+    #[cfg(not(feature = "parallel"))]
+    1
+}
+
+/// This thread's buffer among `slots` (the last one for a thread outside the pool). A
+/// thread runs one item at a time and items never call back into rayon, so its slot is
+/// free; poisoning only follows a panic (a bug).
+pub(crate) fn lock_slot<T>(slots: &[Mutex<T>]) -> std::sync::MutexGuard<'_, T> {
+    #[cfg(feature = "parallel")]
+    let i = rayon::current_thread_index().unwrap_or(slots.len() - 1) % slots.len();
+    #[cfg(not(feature = "parallel"))]
+    let i = 0;
+    slots[i].lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn wait(spins: &mut u32) {
     if *spins < SPINS_BEFORE_YIELD {
         *spins += 1;

@@ -15,7 +15,7 @@ use crate::error::{Error, Result, check_finite_f32, check_len};
 use crate::mlp::{Activation, Gradients, Layer, Mask, MaskSpec, MaskedMlp, Workspace};
 use crate::optim::{Deferred, Optimizer, OptimizerKind, TrainableLayers};
 use crate::rng::{Domain, Rng};
-use crate::team::{Disjoint, Team, run_items, run_team};
+use crate::team::{Disjoint, Team, run_items, run_team, slot_count};
 
 /// Training data: `x` is `len × n_in`, `y` is `len × n_out` (row-major), and samples
 /// `task_offsets[t] .. task_offsets[t + 1]` belong to task `t`.
@@ -394,14 +394,6 @@ impl Trainer {
         };
         opt.step_mixed(model, self.grads(), lr, Some(team), Some(&deferred));
     }
-}
-
-/// Buffers for one thread each of the pool, plus one for a thread outside it.
-fn slot_count() -> usize {
-    #[cfg(feature = "parallel")]
-    return rayon::current_num_threads() + 1;
-    #[cfg(not(feature = "parallel"))]
-    1
 }
 
 /// Inverted-dropout training masks: each entry 1 with probability `1 - p`, else 0.

@@ -434,24 +434,6 @@ pub(crate) fn matmul_rows(dst: MatMut<'_, f32>, lhs: MatRef<'_, f32>, rhs: MatRe
     let (m, n) = (dst.nrows(), dst.ncols());
     let k = lhs.ncols();
     if m >= 2 * MATMUL_BLOCK && m * n * k >= 1 << 20 {
-        if crate::team::in_team_item() {
-            // The same blocks, in order on this thread.
-            let mut dst = dst;
-            let mut r0 = 0;
-            while r0 < m {
-                let r = (m - r0).min(MATMUL_BLOCK);
-                matmul(
-                    dst.as_mut().subrows_mut(r0, r),
-                    Accum::Replace,
-                    lhs.subrows(r0, r),
-                    rhs,
-                    1.0f32,
-                    Par::Seq,
-                );
-                r0 += r;
-            }
-            return;
-        }
         split_rows(dst, lhs, rhs);
     } else {
         matmul(dst, Accum::Replace, lhs, rhs, 1.0f32, Par::Seq);
@@ -470,13 +452,14 @@ fn split_rows(dst: MatMut<'_, f32>, lhs: MatRef<'_, f32>, rhs: MatRef<'_, f32>) 
     let mid = m.div_ceil(MATMUL_BLOCK) / 2 * MATMUL_BLOCK;
     let (d0, d1) = dst.split_at_row_mut(mid);
     let (l0, l1) = lhs.split_at_row(mid);
+    // In a team's item the same blocks run in order on this thread.
     #[cfg(feature = "parallel")]
-    rayon::join(|| split_rows(d0, l0, rhs), || split_rows(d1, l1, rhs));
-    #[cfg(not(feature = "parallel"))]
-    {
-        split_rows(d0, l0, rhs);
-        split_rows(d1, l1, rhs);
+    if !crate::team::in_team_item() {
+        rayon::join(|| split_rows(d0, l0, rhs), || split_rows(d1, l1, rhs));
+        return;
     }
+    split_rows(d0, l0, rhs);
+    split_rows(d1, l1, rhs);
 }
 
 /// `col[j] = act(col[j] + bias[j]) · m[j] · scale` for ReLU, vectorised.

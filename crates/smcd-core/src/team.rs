@@ -136,6 +136,7 @@ thread_local! {
 /// hand work to rayon: the team's other threads spin in [`Team::help`] and take no rayon
 /// jobs, so the work would run on this thread anyway, or, from a thread outside the pool,
 /// wait for a worker that is serving the team.
+#[cfg_attr(not(feature = "parallel"), allow(dead_code))]
 pub(crate) fn in_team_item() -> bool {
     IN_ITEM.get()
 }

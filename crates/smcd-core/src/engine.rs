@@ -283,7 +283,6 @@ impl Engine {
                 let g1 = (g0 + LUT_GROUPS_PER_ITEM).min(groups);
                 // SAFETY: item `it` writes the tables of groups `g0 .. g1` alone.
                 let tables = unsafe { lut.piece(g0 * per, (g1 - g0) * per) };
-                let mut term = [0.0f32; 8];
                 for (g, table) in (g0..).zip(tables.chunks_exact_mut(per)) {
                     table[..n].fill(0.0);
                     for b in 0..bits {
@@ -292,15 +291,6 @@ impl Engine {
                         let (lo, hi) = table[..2 * half].split_at_mut(half);
                         if j >= w0 {
                             hi.copy_from_slice(lo);
-                        } else if n <= 8 {
-                            for (t, &w) in term.iter_mut().zip(&w_next_t[j * n..(j + 1) * n]) {
-                                *t = w * fold[j];
-                            }
-                            for (h, l) in hi.chunks_exact_mut(n).zip(lo.chunks_exact(n)) {
-                                for ((h, &l), &t) in h.iter_mut().zip(l).zip(&term) {
-                                    *h = l + t;
-                                }
-                            }
                         } else {
                             let w = &w_next_t[j * n..(j + 1) * n];
                             for (h, l) in hi.chunks_exact_mut(n).zip(lo.chunks_exact(n)) {

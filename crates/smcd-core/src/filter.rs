@@ -571,7 +571,8 @@ impl SmcdFilter {
     /// waiting for the next step for 2 ms, spinning, so a loop of steps hands over without
     /// sleeping on either side.
     pub fn step(&mut self, x: &[f32], z: &[f32]) -> Result<StepReport> {
-        self.step_in_pool(x, z)
+        self.check_step_input(x, z)?;
+        run_team(|team| self.step_on(team, x, z))
     }
 
     /// Step through the rows of `xs` (`T × n_in`) and `zs` (`T × n_out`), passing each
@@ -609,11 +610,6 @@ impl SmcdFilter {
             }
             Ok(())
         })
-    }
-
-    fn step_in_pool(&mut self, x: &[f32], z: &[f32]) -> Result<StepReport> {
-        self.check_step_input(x, z)?;
-        run_team(|team| self.step_on(team, x, z))
     }
 
     /// A step's input checks, and the per-thread buffers for the current pool.

@@ -66,6 +66,11 @@ pub(crate) struct Engine {
     /// after a ReLU), its weight in panels ([`pack_panels`]), so the prefix reads only
     /// the live columns. Empty for layer 0.
     prefix_t: Vec<Vec<f32>>,
+    /// Layer 1 of the prefix from block sums, when the network has two inputs (see
+    /// [`BlockSums`]); then `prefix_t[1]` holds layer 1's columns in its sorted order.
+    sums: Option<BlockSums>,
+    /// The runs' share of layer 1 with block sums, `[value | ∂/∂x_0 | ∂/∂x_1]`.
+    sums_acc: Vec<f64>,
     panel_scratch: PanelScratch,
     /// Ping-pong buffers for the prefix: `[value | tangents]`, column-major.
     buf_a: Vec<f32>,
@@ -99,19 +104,36 @@ impl Engine {
                 w_next_t[j * n_next + o] = next.weight[o * w0 + j];
             }
         }
+        let sums = BlockSums::new(model, k0);
         let prefix_t = (0..=k0)
             .map(|l| {
                 let layer = &model.layers[l];
-                if l == 0 {
-                    return Vec::new();
+                match (l, &sums) {
+                    (0, _) => Vec::new(),
+                    (1, Some(bs)) => {
+                        let (n_out, n_in) = (layer.n_out, layer.n_in);
+                        let mut w = vec![0.0; n_out * n_in];
+                        for o in 0..n_out {
+                            for (k, &j) in bs.order.iter().enumerate() {
+                                w[o * n_in + k] = layer.weight[o * n_in + j as usize];
+                            }
+                        }
+                        pack_panels(&w, n_out, n_in)
+                    }
+                    _ => pack_panels(&layer.weight, layer.n_out, layer.n_in),
                 }
-                pack_panels(&layer.weight, layer.n_out, layer.n_in)
             })
             .collect();
         let mw = model.max_width();
         Engine {
             k0,
             prefix_t,
+            sums_acc: if sums.is_some() {
+                vec![0.0; 3 * model.layers[1].n_out]
+            } else {
+                Vec::new()
+            },
+            sums,
             panel_scratch: PanelScratch::with_capacity(mw, mw, 4),
             w0,
             off0: first.offset,
@@ -183,12 +205,17 @@ impl Engine {
         for l in 0..=self.k0 {
             let layer = &model.layers[l];
             let (src, dst) = (
-                &self.buf_a[..layer.n_in * cols],
+                &mut self.buf_a[..layer.n_in * cols],
                 &mut self.buf_b[..layer.n_out * cols],
             );
+            // With block sums, layer 0 runs over its sorted units.
+            let (weight, bias) = match (l, &self.sums) {
+                (0, Some(bs)) => (&bs.w0[..], &bs.b0[..]),
+                _ => (&layer.weight[..], &layer.bias[..]),
+            };
             if l == 0 {
                 rows_dot_par(
-                    &layer.weight,
+                    weight,
                     layer.n_out,
                     layer.n_in,
                     src,
@@ -197,6 +224,13 @@ impl Engine {
                     &mut self.rows_scratch,
                 );
             } else {
+                // Units of whole runs of live blocks come from the block sums: their
+                // entries are cleared, so the panel product reads only the others.
+                let acc = &mut self.sums_acc;
+                let runs = match (l, &self.sums) {
+                    (1, Some(bs)) => bs.take_live_runs(x, src, layer.n_in, layer.n_out, acc),
+                    _ => false,
+                };
                 panel_dot_par(
                     &self.prefix_t[l],
                     layer.n_out,
@@ -207,6 +241,11 @@ impl Engine {
                     &mut self.panel_scratch,
                     team,
                 );
+                if runs {
+                    for (d, &a) in dst.iter_mut().zip(&*acc) {
+                        *d = (f64::from(*d) + a) as f32;
+                    }
+                }
             }
             let (value, tangents) = dst.split_at_mut(layer.n_out);
             if model.activation == Activation::Relu {
@@ -217,17 +256,17 @@ impl Engine {
                     for ((g, &v), &b) in tangents[t * n..(t + 1) * n]
                         .iter_mut()
                         .zip(&*value)
-                        .zip(&layer.bias)
+                        .zip(bias)
                     {
                         *g = if v + b > 0.0 { *g } else { 0.0 };
                     }
                 }
-                for (v, &b) in value.iter_mut().zip(&layer.bias) {
+                for (v, &b) in value.iter_mut().zip(bias) {
                     *v = (*v + b).max(0.0);
                 }
             } else {
                 for j in 0..layer.n_out {
-                    let z = value[j] + layer.bias[j];
+                    let z = value[j] + bias[j];
                     value[j] = model.activation.apply(z);
                     if cols > 1 {
                         let d = model.activation.derivative(z);
@@ -584,3 +623,269 @@ const LUT_MIN_SETS: usize = 32;
 
 /// Groups of mask bits per parallel item of the table build.
 const LUT_GROUPS_PER_ITEM: usize = 32;
+
+/// Units of layer 0 per block of [`BlockSums`].
+const SUM_BLOCK: usize = 16;
+
+/// Layer 1 of the prefix by prefix sums over blocks of layer-0 units, for a network with
+/// two inputs and ReLU.
+///
+/// A live unit `j` of layer 0 (`w_j · x + b_j > 0`) feeds `W1[:, j] (w_j · x + b_j)` into
+/// layer 1, which is linear in `x`: over any set `S` of live units layer 1 receives
+/// `Σ_i x_i Σ_{j∈S} W1[:, j] w_ji + Σ_{j∈S} W1[:, j] b_j`, and its tangents
+/// `Σ_{j∈S} W1[:, j] w_ji`. With the units sorted by the angle of `w_j`, the live ones at
+/// any `x` form about one arc of the circle (exactly so without biases), so most blocks
+/// of `SUM_BLOCK` sorted units are wholly live. Each maximal run of such blocks costs two
+/// reads of the prefix sums (kept in f64, so their differences lose nothing that matters
+/// in f32), and only the live units of the remaining blocks read their columns of `W1`.
+/// At d = 1024 that reads about a tenth of the weight that the plain product reads. The
+/// result depends only on `x`, never on earlier inputs or on the threads.
+#[derive(Debug)]
+struct BlockSums {
+    /// Sorted unit `k` is unit `order[k]` of layer 0.
+    order: Vec<u32>,
+    /// Layer 0's weight (row-major) and bias, rows in sorted order.
+    w0: Vec<f32>,
+    b0: Vec<f32>,
+    /// `sums[(t · 3 + c) · n1 + r] = Σ_{k < t·SUM_BLOCK} W1[r, order[k]] · v_kc` with
+    /// `v_k = (w_k0, w_k1, b_k)`, for `t = 0 ..= blocks`.
+    sums: Vec<f64>,
+}
+
+impl BlockSums {
+    /// Block sums for `model` when its prefix holds layer 1 (`k0 ≥ 1`), it has two inputs
+    /// (so the prefix carries the tangents) and ReLU.
+    fn new(model: &MaskedMlp, k0: usize) -> Option<Self> {
+        if k0 < 1 || model.n_in() != 2 || model.activation != Activation::Relu {
+            return None;
+        }
+        let (l0, l1) = (&model.layers[0], &model.layers[1]);
+        let (n0, n1) = (l0.n_out, l1.n_out);
+        let angle = |j: usize| f64::from(l0.weight[2 * j + 1]).atan2(f64::from(l0.weight[2 * j]));
+        let mut order: Vec<u32> = (0..n0 as u32).collect();
+        order.sort_by(|&a, &b| {
+            angle(a as usize)
+                .total_cmp(&angle(b as usize))
+                .then(a.cmp(&b))
+        });
+        let mut w0 = Vec::with_capacity(2 * n0);
+        let mut b0 = Vec::with_capacity(n0);
+        for &j in &order {
+            let j = j as usize;
+            w0.extend_from_slice(&l0.weight[2 * j..2 * j + 2]);
+            b0.push(l0.bias[j]);
+        }
+        let blocks = n0.div_ceil(SUM_BLOCK);
+        let mut sums = vec![0.0f64; (blocks + 1) * 3 * n1];
+        for r in 0..n1 {
+            let row = &l1.weight[r * n0..(r + 1) * n0];
+            let mut run = [0.0f64; 3];
+            for t in 0..blocks {
+                for k in t * SUM_BLOCK..((t + 1) * SUM_BLOCK).min(n0) {
+                    let w = f64::from(row[order[k] as usize]);
+                    run[0] += w * f64::from(w0[2 * k]);
+                    run[1] += w * f64::from(w0[2 * k + 1]);
+                    run[2] += w * f64::from(b0[k]);
+                }
+                for (c, &v) in run.iter().enumerate() {
+                    sums[((t + 1) * 3 + c) * n1 + r] = v;
+                }
+            }
+        }
+        Some(BlockSums {
+            order,
+            w0,
+            b0,
+            sums,
+        })
+    }
+
+    /// Given layer 0's output at `x` in sorted order (`src`, `[value | tangents]` of `n0`
+    /// each), sum the runs of mostly live blocks into `acc` and leave in `src` what the
+    /// plain product must still add: nothing for their live units, and minus the would-be
+    /// value and tangents `-(w_k · x + b_k, w_k)` for their dead ones (a block sum counts
+    /// every unit), so a block costs at most half its columns. Returns whether there was
+    /// any run (`acc` is untouched otherwise).
+    fn take_live_runs(
+        &self,
+        x: &[f32],
+        src: &mut [f32],
+        n0: usize,
+        n1: usize,
+        acc: &mut [f64],
+    ) -> bool {
+        let blocks = n0.div_ceil(SUM_BLOCK);
+        let range = |t: usize| t * SUM_BLOCK..((t + 1) * SUM_BLOCK).min(n0);
+        let covered = |t: usize, src: &[f32]| {
+            let r = range(t);
+            let len = r.len();
+            2 * src[r].iter().filter(|&&h| h > 0.0).count() > len
+        };
+        let (x0, x1) = (f64::from(x[0]), f64::from(x[1]));
+        let mut any = false;
+        let mut t = 0;
+        while t < blocks {
+            if !covered(t, src) {
+                t += 1;
+                continue;
+            }
+            let t0 = t;
+            while t < blocks && covered(t, src) {
+                for k in range(t) {
+                    let (v, g0, g1) = if src[k] > 0.0 {
+                        (0.0, 0.0, 0.0)
+                    } else {
+                        let (a, b) = (self.w0[2 * k], self.w0[2 * k + 1]);
+                        (-(a * x[0] + b * x[1] + self.b0[k]), -a, -b)
+                    };
+                    src[k] = v;
+                    src[n0 + k] = g0;
+                    src[2 * n0 + k] = g1;
+                }
+                t += 1;
+            }
+            if !any {
+                acc.fill(0.0);
+                any = true;
+            }
+            let at = |t: usize, c: usize| &self.sums[(t * 3 + c) * n1..(t * 3 + c + 1) * n1];
+            let (hi0, hi1, hib) = (at(t, 0), at(t, 1), at(t, 2));
+            let (lo0, lo1, lob) = (at(t0, 0), at(t0, 1), at(t0, 2));
+            let (value, tangents) = acc.split_at_mut(n1);
+            let (g0, g1) = tangents.split_at_mut(n1);
+            for r in 0..n1 {
+                let (d0, d1) = (hi0[r] - lo0[r], hi1[r] - lo1[r]);
+                value[r] += x0 * d0 + x1 * d1 + (hib[r] - lob[r]);
+                g0[r] += d0;
+                g1[r] += d1;
+            }
+        }
+        any
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mlp::{Layer, MaskSpec};
+    use crate::rng::Rng;
+
+    /// A 2 → n0 → n1 → 2 ReLU network (mask on the last hidden layer, so layer 1 is in
+    /// the prefix), biases of standard deviation `bias`.
+    fn model(n0: usize, n1: usize, bias: f64, seed: u64) -> MaskedMlp {
+        let mut rng = Rng::from_seed(seed);
+        let mut layers = Vec::new();
+        for (o, i) in [(n0, 2), (n1, n0), (2, n1)] {
+            let s = 1.0 / (i as f64).sqrt();
+            let w = (0..o * i).map(|_| (rng.normal() * s) as f32).collect();
+            let b = (0..o).map(|_| (rng.normal() * bias) as f32).collect();
+            layers.push(Layer::new(w, b, o, i).unwrap());
+        }
+        MaskedMlp::new(layers, Activation::Relu, 0.5, MaskSpec::Last).unwrap()
+    }
+
+    /// Layer 1's activation and its tangents at `x`, in f64 from the model's own weights.
+    fn naive(model: &MaskedMlp, x: &[f32]) -> Vec<f64> {
+        let (l0, l1) = (&model.layers[0], &model.layers[1]);
+        let (n0, n1) = (l0.n_out, l1.n_out);
+        let mut h = vec![0.0f64; n0];
+        let mut g = vec![[0.0f64; 2]; n0];
+        for j in 0..n0 {
+            let w = &l0.weight[2 * j..2 * j + 2];
+            let z = f64::from(w[0]) * f64::from(x[0])
+                + f64::from(w[1]) * f64::from(x[1])
+                + f64::from(l0.bias[j]);
+            if z > 0.0 {
+                h[j] = z;
+                g[j] = [f64::from(w[0]), f64::from(w[1])];
+            }
+        }
+        let mut out = vec![0.0f64; 3 * n1];
+        for r in 0..n1 {
+            let row = &l1.weight[r * n0..(r + 1) * n0];
+            let (mut v, mut t0, mut t1) = (f64::from(l1.bias[r]), 0.0, 0.0);
+            for j in 0..n0 {
+                let w = f64::from(row[j]);
+                v += w * h[j];
+                t0 += w * g[j][0];
+                t1 += w * g[j][1];
+            }
+            if v > 0.0 {
+                out[r] = v;
+                out[n1 + r] = t0;
+                out[2 * n1 + r] = t1;
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn block_sum_prefix_equals_the_direct_product() {
+        // 200 units: 12 whole blocks and a partial one; small and large biases (large
+        // ones blur the arc of live units, so more blocks are partly live).
+        for (seed, bias) in [(1u64, 0.1), (2, 1.0)] {
+            let m = model(200, 64, bias, seed);
+            let mut engine = Engine::new(&m);
+            let bs = engine
+                .sums
+                .as_ref()
+                .expect("a 2-input ReLU prefix takes block sums");
+            let order = bs.order.clone();
+            let mut sorted = order.clone();
+            sorted.sort_unstable();
+            assert_eq!(
+                sorted,
+                (0..200).collect::<Vec<u32>>(),
+                "order is a permutation"
+            );
+            let mut rng = Rng::from_seed(seed + 10);
+            let (mut whole, mut partial) = (0, 0);
+            for t in 0..300 {
+                let scale = [0.05, 1.0, 20.0][t % 3];
+                let x: Vec<f32> = (0..2).map(|_| (rng.normal() * scale) as f32).collect();
+                engine.prepare(&m, &x, 1, None);
+                let want = naive(&m, &x);
+                let n1 = 64;
+                let norm = want.iter().map(|v| v * v).sum::<f64>().sqrt().max(1e-30);
+                let err = (0..3 * n1)
+                    .map(|i| (f64::from(engine.buf_a[i]) - want[i]).powi(2))
+                    .sum::<f64>()
+                    .sqrt();
+                assert!(err <= 1e-6 * norm, "x = {x:?}: error {err:e} of {norm:e}");
+                // How the blocks were taken at this x.
+                let l0 = &m.layers[0];
+                for blk in order.chunks(SUM_BLOCK) {
+                    let live = blk
+                        .iter()
+                        .filter(|&&j| {
+                            let j = j as usize;
+                            l0.weight[2 * j] * x[0] + l0.weight[2 * j + 1] * x[1] + l0.bias[j] > 0.0
+                        })
+                        .count();
+                    if live == blk.len() {
+                        whole += 1;
+                    } else if 2 * live > blk.len() {
+                        partial += 1;
+                    }
+                }
+            }
+            assert!(
+                whole > 300 && partial > 30,
+                "{whole} whole, {partial} partial"
+            );
+        }
+    }
+
+    #[test]
+    fn block_sums_only_for_two_input_relu_prefixes() {
+        let m = model(40, 30, 0.1, 3);
+        assert!(Engine::new(&m).sums.is_some());
+        let all = MaskedMlp::new(m.layers.clone(), Activation::Relu, 0.5, MaskSpec::All).unwrap();
+        assert!(
+            Engine::new(&all).sums.is_none(),
+            "layer 0 masked: no prefix past it"
+        );
+        let tanh = MaskedMlp::new(m.layers.clone(), Activation::Tanh, 0.5, MaskSpec::Last).unwrap();
+        assert!(Engine::new(&tanh).sums.is_none());
+    }
+}

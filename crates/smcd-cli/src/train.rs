@@ -143,8 +143,15 @@ pub struct TrainSummary {
     pub epoch_losses: Vec<f32>,
     /// Eval-mode MSE on held-out arms (fresh tasks from the same distribution).
     pub heldout_mse: f32,
-    /// Samples per second.
+    /// Samples per second over the whole training run.
     pub samples_per_s: f64,
+    /// Samples per second of the median epoch after the first, as `train_peer.py`
+    /// times PyTorch (the whole run's rate with a single epoch).
+    #[serde(default)]
+    pub steady_samples_per_s: f64,
+    /// Wall time of every epoch, in seconds.
+    #[serde(default)]
+    pub epoch_seconds: Vec<f64>,
     /// Wall time.
     pub seconds: f64,
 }
@@ -222,6 +229,7 @@ pub fn train_model(
             report.epoch_losses.len()
         ))
         .as_secs_f64();
+    let steady_samples_per_s = report.steady_samples_per_s(data.len());
     let summary = TrainSummary {
         samples: data.len(),
         n_params: model.n_params(),
@@ -229,6 +237,8 @@ pub fn train_model(
         epoch_losses: report.epoch_losses,
         heldout_mse,
         samples_per_s: report.samples_per_s,
+        steady_samples_per_s,
+        epoch_seconds: report.epoch_seconds,
         seconds,
     };
     Ok((model, summary))
@@ -335,7 +345,14 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     );
     println!("  final training loss     {last:>10.5}");
     println!("  held-out MSE (eval)     {:>10.5}", summary.heldout_mse);
-    println!("  samples per second      {:>10.3e}", summary.samples_per_s);
+    println!(
+        "  samples per second      {:>10.0}  (median epoch after the first, as train_peer.py times)",
+        summary.steady_samples_per_s
+    );
+    println!(
+        "  samples per second, all {:>10.0}  (every epoch, including the first)",
+        summary.samples_per_s
+    );
     println!("  wall time               {:>10.1} s", summary.seconds);
     println!("  wrote                   {}", args.out.display());
     Ok(())

@@ -158,8 +158,31 @@ pub struct TrainProgress {
 pub struct TrainReport {
     /// Mean training loss (with dropout) of every epoch.
     pub epoch_losses: Vec<f32>,
-    /// Samples processed per second of wall time.
+    /// Samples processed per second of wall time (the whole run).
     pub samples_per_s: f64,
+    /// Wall time of every epoch, in seconds.
+    #[serde(default)]
+    pub epoch_seconds: Vec<f64>,
+}
+
+impl TrainReport {
+    /// Samples per second of the median epoch after the first (the first pays for
+    /// allocation and cold caches), as `train_peer.py` times PyTorch; the whole run's rate
+    /// with a single epoch.
+    pub fn steady_samples_per_s(&self, samples_per_epoch: usize) -> f64 {
+        let mut t: Vec<f64> = self.epoch_seconds.iter().skip(1).copied().collect();
+        if t.is_empty() {
+            return self.samples_per_s;
+        }
+        t.sort_by(f64::total_cmp);
+        let n = t.len();
+        let median = if n % 2 == 1 {
+            t[n / 2]
+        } else {
+            0.5 * (t[n / 2 - 1] + t[n / 2])
+        };
+        samples_per_epoch as f64 / median.max(1e-9)
+    }
 }
 
 /// Multi-task training settings (DESIGN §5).
@@ -457,7 +480,9 @@ pub fn train_multitask(
     let mut idx: Vec<usize> = (0..data.len()).collect();
     let per_epoch = data.len().div_ceil(config.batch_size);
     let mut epoch_losses = Vec::with_capacity(config.epochs);
+    let mut epoch_seconds = Vec::with_capacity(config.epochs);
     for epoch in 0..config.epochs {
+        let epoch_start = std::time::Instant::now();
         let mut rng = Rng::stream(config.seed, Domain::User, epoch as u64, u64::MAX);
         shuffle(&mut idx, &mut rng);
         let mut total = 0.0f64;
@@ -482,11 +507,13 @@ pub fn train_multitask(
             });
         }
         epoch_losses.push((total / seen as f64) as f32);
+        epoch_seconds.push(epoch_start.elapsed().as_secs_f64());
     }
     let secs = start.elapsed().as_secs_f64();
     Ok(TrainReport {
         epoch_losses,
         samples_per_s: (config.epochs * data.len()) as f64 / secs.max(1e-9),
+        epoch_seconds,
     })
 }
 
@@ -510,7 +537,9 @@ pub fn train_reptile(
     let mut idx: Vec<usize> = Vec::new();
     let mut epoch_losses = Vec::with_capacity(config.epochs);
     let mut samples = 0usize;
+    let mut epoch_seconds = Vec::with_capacity(config.epochs);
     for epoch in 0..config.epochs {
+        let epoch_start = std::time::Instant::now();
         let mut rng = Rng::stream(config.seed, Domain::User, epoch as u64, u64::MAX);
         shuffle(&mut order, &mut rng);
         let mut total = 0.0f64;
@@ -567,11 +596,13 @@ pub fn train_reptile(
             });
         }
         epoch_losses.push((total / seen.max(1) as f64) as f32);
+        epoch_seconds.push(epoch_start.elapsed().as_secs_f64());
     }
     let secs = start.elapsed().as_secs_f64();
     Ok(TrainReport {
         epoch_losses,
         samples_per_s: samples as f64 / secs.max(1e-9),
+        epoch_seconds,
     })
 }
 
@@ -696,6 +727,23 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// The steady rate is taken from the median epoch after the first.
+    #[test]
+    fn steady_rate_skips_the_first_epoch() {
+        let report = |secs: &[f64]| TrainReport {
+            epoch_losses: vec![0.0; secs.len()],
+            samples_per_s: 7.0,
+            epoch_seconds: secs.to_vec(),
+        };
+        assert_eq!(
+            report(&[9.0, 1.0, 4.0, 2.0]).steady_samples_per_s(100),
+            50.0
+        );
+        assert_eq!(report(&[9.0, 1.0, 3.0]).steady_samples_per_s(100), 50.0);
+        assert_eq!(report(&[9.0]).steady_samples_per_s(100), 7.0);
+        assert_eq!(report(&[]).steady_samples_per_s(100), 7.0);
     }
 
     fn flat_params(m: &MaskedMlp) -> Vec<f32> {

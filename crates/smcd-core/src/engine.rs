@@ -635,11 +635,12 @@ const SUM_BLOCK: usize = 16;
 /// `Σ_i x_i Σ_{j∈S} W1[:, j] w_ji + Σ_{j∈S} W1[:, j] b_j`, and its tangents
 /// `Σ_{j∈S} W1[:, j] w_ji`. With the units sorted by the angle of `w_j`, the live ones at
 /// any `x` form about one arc of the circle (exactly so without biases), so most blocks
-/// of `SUM_BLOCK` sorted units are wholly live. Each maximal run of such blocks costs two
-/// reads of the prefix sums (kept in f64, so their differences lose nothing that matters
-/// in f32), and only the live units of the remaining blocks read their columns of `W1`.
-/// At d = 1024 that reads about a tenth of the weight that the plain product reads. The
-/// result depends only on `x`, never on earlier inputs or on the threads.
+/// of `SUM_BLOCK` sorted units are wholly live. Each maximal run of mostly live blocks
+/// costs two reads of the prefix sums (kept in f64, so their differences lose nothing
+/// that matters in f32), minus the columns of its few dead units; only the live units of
+/// the other blocks read their columns of `W1`. On the peers' workload (d = 1024, inputs
+/// N(0, 1)) the product then reads a median of 40 of the 1024 columns, against about 512.
+/// The result depends only on `x`, never on earlier inputs or on the threads.
 #[derive(Debug)]
 struct BlockSums {
     /// Sorted unit `k` is unit `order[k]` of layer 0.

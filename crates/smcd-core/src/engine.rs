@@ -785,8 +785,10 @@ mod tests {
         MaskedMlp::new(layers, Activation::Relu, 0.5, MaskSpec::Last).unwrap()
     }
 
-    /// Layer 1's activation and its tangents at `x`, in f64 from the model's own weights.
-    fn naive(model: &MaskedMlp, x: &[f32]) -> Vec<f64> {
+    /// Layer 1's activation and its tangents at `x`, in f64 from the model's own weights,
+    /// or `None` when a pre-activation of either layer is within 1e-4 of zero (there f32
+    /// rounding may decide the ReLU differently, and a tangent jumps).
+    fn naive(model: &MaskedMlp, x: &[f32]) -> Option<Vec<f64>> {
         let (l0, l1) = (&model.layers[0], &model.layers[1]);
         let (n0, n1) = (l0.n_out, l1.n_out);
         let mut h = vec![0.0f64; n0];
@@ -796,6 +798,9 @@ mod tests {
             let z = f64::from(w[0]) * f64::from(x[0])
                 + f64::from(w[1]) * f64::from(x[1])
                 + f64::from(l0.bias[j]);
+            if z.abs() < 1e-4 {
+                return None;
+            }
             if z > 0.0 {
                 h[j] = z;
                 g[j] = [f64::from(w[0]), f64::from(w[1])];
@@ -811,13 +816,16 @@ mod tests {
                 t0 += w * g[j][0];
                 t1 += w * g[j][1];
             }
+            if v.abs() < 1e-4 {
+                return None;
+            }
             if v > 0.0 {
                 out[r] = v;
                 out[n1 + r] = t0;
                 out[2 * n1 + r] = t1;
             }
         }
-        out
+        Some(out)
     }
 
     #[test]
@@ -840,12 +848,15 @@ mod tests {
                 "order is a permutation"
             );
             let mut rng = Rng::from_seed(seed + 10);
-            let (mut whole, mut partial) = (0, 0);
+            let (mut whole, mut partial, mut checked) = (0, 0, 0);
             for t in 0..300 {
                 let scale = [0.05, 1.0, 20.0][t % 3];
                 let x: Vec<f32> = (0..2).map(|_| (rng.normal() * scale) as f32).collect();
                 engine.prepare(&m, &x, 1, None);
-                let want = naive(&m, &x);
+                let Some(want) = naive(&m, &x) else {
+                    continue;
+                };
+                checked += 1;
                 let n1 = 64;
                 let norm = want.iter().map(|v| v * v).sum::<f64>().sqrt().max(1e-30);
                 let err = (0..3 * n1)
@@ -871,8 +882,8 @@ mod tests {
                 }
             }
             assert!(
-                whole > 300 && partial > 30,
-                "{whole} whole, {partial} partial"
+                checked > 200 && whole > 300 && partial > 30,
+                "{checked} inputs checked, {whole} whole blocks, {partial} partial"
             );
         }
     }

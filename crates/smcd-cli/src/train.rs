@@ -229,7 +229,6 @@ pub fn train_model(
             report.epoch_losses.len()
         ))
         .as_secs_f64();
-    let steady_samples_per_s = report.steady_samples_per_s(data.len());
     let summary = TrainSummary {
         samples: data.len(),
         n_params: model.n_params(),
@@ -237,7 +236,7 @@ pub fn train_model(
         epoch_losses: report.epoch_losses,
         heldout_mse,
         samples_per_s: report.samples_per_s,
-        steady_samples_per_s,
+        steady_samples_per_s: report.steady_samples_per_s,
         epoch_seconds: report.epoch_seconds,
         seconds,
     };

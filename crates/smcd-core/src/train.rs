@@ -163,26 +163,27 @@ pub struct TrainReport {
     /// Wall time of every epoch, in seconds.
     #[serde(default)]
     pub epoch_seconds: Vec<f64>,
+    /// Samples per second of the median epoch after the first (the first pays for
+    /// allocation and cold caches), as `train_peer.py` times PyTorch; with a single epoch,
+    /// the whole run's rate.
+    #[serde(default)]
+    pub steady_samples_per_s: f64,
 }
 
-impl TrainReport {
-    /// Samples per second of the median epoch after the first (the first pays for
-    /// allocation and cold caches), as `train_peer.py` times PyTorch; the whole run's rate
-    /// with a single epoch.
-    pub fn steady_samples_per_s(&self, samples_per_epoch: usize) -> f64 {
-        let mut t: Vec<f64> = self.epoch_seconds.iter().skip(1).copied().collect();
-        if t.is_empty() {
-            return self.samples_per_s;
-        }
-        t.sort_by(f64::total_cmp);
-        let n = t.len();
-        let median = if n % 2 == 1 {
-            t[n / 2]
-        } else {
-            0.5 * (t[n / 2 - 1] + t[n / 2])
-        };
-        samples_per_epoch as f64 / median.max(1e-9)
+/// [`TrainReport::steady_samples_per_s`] from the epochs' wall times.
+fn steady_rate(epoch_seconds: &[f64], samples_per_epoch: usize, overall: f64) -> f64 {
+    let mut t: Vec<f64> = epoch_seconds.iter().skip(1).copied().collect();
+    if t.is_empty() {
+        return overall;
     }
+    t.sort_by(f64::total_cmp);
+    let n = t.len();
+    let median = if n % 2 == 1 {
+        t[n / 2]
+    } else {
+        0.5 * (t[n / 2 - 1] + t[n / 2])
+    };
+    samples_per_epoch as f64 / median.max(1e-9)
 }
 
 /// Multi-task training settings (DESIGN §5).
@@ -510,9 +511,11 @@ pub fn train_multitask(
         epoch_seconds.push(epoch_start.elapsed().as_secs_f64());
     }
     let secs = start.elapsed().as_secs_f64();
+    let samples_per_s = (config.epochs * data.len()) as f64 / secs.max(1e-9);
     Ok(TrainReport {
         epoch_losses,
-        samples_per_s: (config.epochs * data.len()) as f64 / secs.max(1e-9),
+        samples_per_s,
+        steady_samples_per_s: steady_rate(&epoch_seconds, data.len(), samples_per_s),
         epoch_seconds,
     })
 }
@@ -599,9 +602,13 @@ pub fn train_reptile(
         epoch_seconds.push(epoch_start.elapsed().as_secs_f64());
     }
     let secs = start.elapsed().as_secs_f64();
+    let samples_per_s = samples as f64 / secs.max(1e-9);
+    // Every epoch visits every task's samples `inner_epochs` times.
+    let per_epoch = samples / config.epochs.max(1);
     Ok(TrainReport {
         epoch_losses,
-        samples_per_s: samples as f64 / secs.max(1e-9),
+        samples_per_s,
+        steady_samples_per_s: steady_rate(&epoch_seconds, per_epoch, samples_per_s),
         epoch_seconds,
     })
 }
@@ -732,18 +739,34 @@ mod tests {
     /// The steady rate is taken from the median epoch after the first.
     #[test]
     fn steady_rate_skips_the_first_epoch() {
-        let report = |secs: &[f64]| TrainReport {
-            epoch_losses: vec![0.0; secs.len()],
-            samples_per_s: 7.0,
-            epoch_seconds: secs.to_vec(),
+        assert_eq!(steady_rate(&[9.0, 1.0, 4.0, 2.0], 100, 7.0), 50.0);
+        assert_eq!(steady_rate(&[9.0, 1.0, 3.0], 100, 7.0), 50.0);
+        assert_eq!(steady_rate(&[9.0], 100, 7.0), 7.0);
+        assert_eq!(steady_rate(&[], 100, 7.0), 7.0);
+    }
+
+    /// Reptile's steady rate counts its `inner_epochs` passes over the data per epoch.
+    #[test]
+    fn reptile_steady_rate_counts_inner_epochs() {
+        let model = init_mlp(&[2, 8, 2], Activation::Relu, 0.5, MaskSpec::Last, 1).unwrap();
+        let x: Vec<f32> = (0..40).map(|i| (i as f32 * 0.37).sin()).collect();
+        let y: Vec<f32> = x.iter().map(|v| v * 0.5).collect();
+        let data = Dataset::new(x, y, 2, 2, vec![0, 10, 20]).unwrap();
+        let config = ReptileConfig {
+            epochs: 3,
+            inner_epochs: 2,
+            ..Default::default()
         };
-        assert_eq!(
-            report(&[9.0, 1.0, 4.0, 2.0]).steady_samples_per_s(100),
-            50.0
+        let mut m = model.clone();
+        let r = train_reptile(&mut m, &data, &config, &mut |_| {}).unwrap();
+        let mut t = r.epoch_seconds[1..].to_vec();
+        t.sort_by(f64::total_cmp);
+        let want = (2 * data.len()) as f64 / (0.5 * (t[0] + t[1]));
+        assert!(
+            (r.steady_samples_per_s - want).abs() <= 1e-9 * want,
+            "{} vs {want}",
+            r.steady_samples_per_s
         );
-        assert_eq!(report(&[9.0, 1.0, 3.0]).steady_samples_per_s(100), 50.0);
-        assert_eq!(report(&[9.0]).steady_samples_per_s(100), 7.0);
-        assert_eq!(report(&[]).steady_samples_per_s(100), 7.0);
     }
 
     fn flat_params(m: &MaskedMlp) -> Vec<f32> {

@@ -848,7 +848,7 @@ mod tests {
                 "order is a permutation"
             );
             let mut rng = Rng::from_seed(seed + 10);
-            let (mut whole, mut partial, mut checked) = (0, 0, 0);
+            let (mut whole, mut partial, mut checked, mut with_runs) = (0, 0, 0, 0);
             for t in 0..300 {
                 let scale = [0.05, 1.0, 20.0][t % 3];
                 let x: Vec<f32> = (0..2).map(|_| (rng.normal() * scale) as f32).collect();
@@ -857,6 +857,21 @@ mod tests {
                     continue;
                 };
                 checked += 1;
+                // Whether this input took any run from the sums.
+                let bs = engine.sums.as_ref().unwrap();
+                let mut src = vec![0.0f32; 3 * 200];
+                for k in 0..200 {
+                    let (a, b) = (bs.w0[2 * k], bs.w0[2 * k + 1]);
+                    if a * x[0] + b * x[1] + bs.b0[k] > 0.0 {
+                        src[k] = a * x[0] + b * x[1] + bs.b0[k];
+                        src[200 + k] = a;
+                        src[400 + k] = b;
+                    }
+                }
+                let mut acc = vec![0.0f64; 3 * 64];
+                if bs.take_live_runs(&x, &mut src, 200, 64, &mut acc) {
+                    with_runs += 1;
+                }
                 let n1 = 64;
                 let norm = want.iter().map(|v| v * v).sum::<f64>().sqrt().max(1e-30);
                 let err = (0..3 * n1)
@@ -882,8 +897,9 @@ mod tests {
                 }
             }
             assert!(
-                checked > 200 && whole > 300 && partial > 30,
-                "{checked} inputs checked, {whole} whole blocks, {partial} partial"
+                checked > 200 && with_runs > 150 && whole > 300 && partial > 30,
+                "{checked} inputs checked, {with_runs} with runs, {whole} whole blocks, \
+                 {partial} partial"
             );
         }
     }

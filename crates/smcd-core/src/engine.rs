@@ -726,10 +726,6 @@ impl BlockSums {
         let mut any = false;
         let mut t = 0;
         while t < blocks {
-            if !covered(t, src) {
-                t += 1;
-                continue;
-            }
             let t0 = t;
             while t < blocks && covered(t, src) {
                 for k in range(t) {
@@ -744,6 +740,10 @@ impl BlockSums {
                     src[2 * n0 + k] = g1;
                 }
                 t += 1;
+            }
+            if t == t0 {
+                t += 1;
+                continue;
             }
             if !any {
                 acc.fill(0.0);

@@ -87,6 +87,76 @@ pub enum AntCommand {
     Train(AntTrainArgs),
     /// Episodes of model-predictive control with a planner (or random actions).
     Eval(AntEvalArgs),
+    /// The crippled-leg experiment end to end: collect, train, choose the adapters'
+    /// settings on held-out intact data, then every planner × adaptation × setting cell;
+    /// writes DIR/ant.json, ant.svg, ant.png, ant.mcap and prints a table. The data and
+    /// the model are reused from DIR when their settings match.
+    Run(AntRunArgs),
+}
+
+/// Scale of `smcd ant run`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum AntProfile {
+    /// The embedded default: 100,000 transitions, 2 × 256, 4 episodes × 100 steps per
+    /// cell, horizon 10 (about 10 minutes on 2 cores).
+    Default,
+    /// The appendix's scale: 1,000,000 transitions, 3 × 1024 at dropout 0.5, 110 episodes
+    /// × 1000 steps per cell, horizon 30 (for a bigger machine: days on 2 cores).
+    Paper,
+}
+
+/// `smcd ant run` options.
+#[derive(Debug, Args)]
+pub struct AntRunArgs {
+    /// Output folder (created; data and model cached in it).
+    #[arg(long, default_value = "ant-run")]
+    pub out: PathBuf,
+    /// The scale: `default` or `paper`.
+    #[arg(long, value_enum, default_value_t = AntProfile::Default)]
+    pub profile: AntProfile,
+    /// Episodes per cell (default: the profile's).
+    #[arg(long)]
+    pub episodes: Option<usize>,
+    /// Control steps per episode (default: the profile's).
+    #[arg(long)]
+    pub steps: Option<usize>,
+    /// Planning horizon (default: the profile's).
+    #[arg(long)]
+    pub horizon: Option<usize>,
+    /// Planners, comma-separated (cem, mppi, rs).
+    #[arg(long, value_delimiter = ',', default_values_t = smcd_sim::ant::experiment::PLANNERS)]
+    pub planners: Vec<smcd_sim::ant::PlannerKind>,
+    /// Adaptations, comma-separated (none, smcd, gd).
+    #[arg(long, value_delimiter = ',', default_values_t = smcd_sim::ant::experiment::ADAPTATIONS)]
+    pub adapt: Vec<smcd_sim::methods::Adaptation>,
+    /// Transitions to collect (default: the profile's), as episodes of 250 steps.
+    #[arg(long)]
+    pub transitions: Option<usize>,
+    /// Hidden widths of the model, comma-separated (default: the profile's).
+    #[arg(long, value_delimiter = ',')]
+    pub hidden: Option<Vec<usize>>,
+    /// Dropout rate of the model's last hidden layer (default: the profile's).
+    #[arg(long)]
+    pub dropout: Option<f32>,
+    /// Training epochs (default: the profile's).
+    #[arg(long)]
+    pub epochs: Option<usize>,
+    /// SMCD's particles.
+    #[arg(long, default_value_t = 100)]
+    pub particles: usize,
+    /// Use these SMCD / GD settings instead of choosing them on held-out data:
+    /// `sigma,flip_prob,lr`.
+    #[arg(long, value_delimiter = ',', num_args = 3)]
+    pub fixed: Option<Vec<f64>>,
+    /// Image formats (comma-separated).
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "svg,png")]
+    pub format: Vec<ImageFormat>,
+    /// Print the results as JSON (ant.json's content) instead of the table.
+    #[arg(long)]
+    pub json: bool,
+    /// Seed, threads, quiet.
+    #[command(flatten)]
+    pub common: CommonArgs,
 }
 
 /// `smcd ant collect` options.

@@ -1,6 +1,7 @@
 //! One module per subcommand; [`dispatch`] runs the one the command line names.
 
 mod ant;
+mod ant_run;
 mod bench;
 mod control;
 mod drone;

@@ -803,6 +803,7 @@ enum StudyFigure<'a> {
     DroneLookahead(&'a DroneOutput),
     DroneInterpret(&'a DroneOutput),
     LinkMasks(&'a InterpretOutput),
+    Ant(&'a smcd_sim::ant::ExperimentResult),
 }
 
 fn draw_study_on<DB: DrawingBackend>(
@@ -813,6 +814,7 @@ fn draw_study_on<DB: DrawingBackend>(
         StudyFigure::DroneLookahead(o) => drone_lookahead_figure(root, o),
         StudyFigure::DroneInterpret(o) => drone_interpret_figure(root, o),
         StudyFigure::LinkMasks(o) => link_masks_figure(root, o),
+        StudyFigure::Ant(o) => ant_figure(root, o),
     }
 }
 
@@ -878,6 +880,196 @@ pub fn save_link_masks(
     formats: &[ImageFormat],
 ) -> Result<Vec<PathBuf>> {
     save_study_figure(StudyFigure::LinkMasks(out), stem, formats, (1400, 900))
+}
+
+// ---- The crippled-leg experiment (appendix C) ----
+
+/// The colour of an adaptation, as in every figure (SMCD blue, none orange, GD green).
+fn adaptation_color(a: Adaptation) -> RGBColor {
+    match a {
+        Adaptation::Smcd => RGBColor(31, 119, 180),
+        Adaptation::None => RGBColor(255, 127, 14),
+        Adaptation::Gd => RGBColor(44, 160, 44),
+    }
+}
+
+/// Steps of the moving average of the reward-over-time panels.
+const REWARD_SMOOTHING_STEPS: usize = 10;
+
+/// The figure of `smcd ant run`: the mean return of each planner × adaptation as grouped
+/// bars with ±1σ error bars, intact and crippled side by side (the layout of the
+/// appendix's Fig. 11); below, the crippled setting's reward over time per planner.
+fn ant_figure<DB: DrawingBackend>(
+    root: DrawingArea<DB, Shift>,
+    out: &smcd_sim::ant::ExperimentResult,
+) -> Result<()> {
+    use smcd_sim::ant::Setting;
+    root.fill(&WHITE).map_err(err)?;
+    let c = &out.config;
+    let sub = format!(
+        "{} episodes of {} steps per cell, planning horizon {}; bars: mean return ± 1σ over episodes",
+        c.episodes, c.steps, c.horizon
+    );
+    let root = titled(
+        &root,
+        "Quadruped with a crippled leg: return by planner and adaptation",
+        Some(&sub),
+    )?;
+    let (w, h) = root.dim_in_pixel();
+    let (plots, legend) = root.split_horizontally(w.saturating_sub(200));
+    let (top, bottom) = plots.split_vertically(h * 55 / 100);
+    let lo = out
+        .results
+        .iter()
+        .map(|r| r.return_mean - r.return_std)
+        .fold(0.0f64, f64::min);
+    let hi = out
+        .results
+        .iter()
+        .map(|r| r.return_mean + r.return_std)
+        .fold(1.0f64, f64::max);
+    let pad = 0.05 * (hi - lo);
+    let planners = &c.planners;
+    let adapts = &c.adaptations;
+    let label = |v: &f64| {
+        let i = (v - 0.5).round();
+        if (v - 0.5 - i).abs() < 1e-6 && i >= 0.0 && (i as usize) < planners.len() {
+            planners[i as usize].name().to_uppercase()
+        } else {
+            String::new()
+        }
+    };
+    let halves = top.split_evenly((1, c.settings.len().max(1)));
+    for (area, &setting) in halves.iter().zip(&c.settings) {
+        let caption = match setting {
+            Setting::Intact => "all legs working",
+            Setting::Crippled => "one leg crippled (random per episode)",
+        };
+        let mut chart = ChartBuilder::on(area)
+            .caption(caption, (FAMILY, 22))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(70)
+            .build_cartesian_2d(0.0..planners.len() as f64, (lo - pad)..(hi + pad))
+            .map_err(err)?;
+        chart
+            .configure_mesh()
+            .y_desc("return")
+            .axis_desc_style((FAMILY, 19))
+            .label_style((FAMILY, 17))
+            .x_labels(2 * planners.len() + 1)
+            .x_label_formatter(&label)
+            .y_label_formatter(&tick)
+            .disable_x_mesh()
+            .light_line_style(RGBColor(245, 245, 245))
+            .bold_line_style(RGBColor(215, 215, 215))
+            .draw()
+            .map_err(err)?;
+        let width = 0.8 / adapts.len().max(1) as f64;
+        for (pi, &planner) in planners.iter().enumerate() {
+            for (ai, &adapt) in adapts.iter().enumerate() {
+                let Some(r) = out.cell(planner, adapt, setting) else {
+                    continue;
+                };
+                let x0 = pi as f64 + 0.1 + width * ai as f64;
+                let color = adaptation_color(adapt);
+                chart
+                    .draw_series(std::iter::once(Rectangle::new(
+                        [(x0 + 0.01, 0.0), (x0 + width - 0.01, r.return_mean)],
+                        color.filled(),
+                    )))
+                    .map_err(err)?;
+                let xm = x0 + width / 2.0;
+                let (a, b) = (r.return_mean - r.return_std, r.return_mean + r.return_std);
+                let ink = BLACK.stroke_width(2);
+                chart
+                    .draw_series([
+                        PathElement::new(vec![(xm, a), (xm, b)], ink),
+                        PathElement::new(vec![(xm - width / 5.0, a), (xm + width / 5.0, a)], ink),
+                        PathElement::new(vec![(xm - width / 5.0, b), (xm + width / 5.0, b)], ink),
+                    ])
+                    .map_err(err)?;
+            }
+        }
+    }
+    let panels = bottom.split_evenly((1, planners.len().max(1)));
+    let smooth = |xs: &[f64]| -> Vec<(f64, f64)> {
+        (0..xs.len())
+            .map(|t| {
+                let from = (t + 1).saturating_sub(REWARD_SMOOTHING_STEPS);
+                let win = &xs[from..=t];
+                (t as f64, win.iter().sum::<f64>() / win.len() as f64)
+            })
+            .collect()
+    };
+    let crippled: Vec<_> = out
+        .results
+        .iter()
+        .filter(|r| r.setting == Setting::Crippled)
+        .collect();
+    let (y_lo, y_hi) = crippled
+        .iter()
+        .flat_map(|r| smooth(&r.reward_per_step))
+        .fold((0.0f64, 0.1f64), |(a, b), (_, y)| (a.min(y), b.max(y)));
+    for (area, &planner) in panels.iter().zip(planners) {
+        let mut chart = ChartBuilder::on(area)
+            .caption(
+                format!(
+                    "{}, crippled: reward per step",
+                    planner.name().to_uppercase()
+                ),
+                (FAMILY, 20),
+            )
+            .margin(12)
+            .x_label_area_size(46)
+            .y_label_area_size(64)
+            .build_cartesian_2d(0.0..c.steps.max(2) as f64 - 1.0, y_lo..y_hi * 1.05)
+            .map_err(err)?;
+        chart
+            .configure_mesh()
+            .x_desc(format!(
+                "control step (mean of the last {REWARD_SMOOTHING_STEPS})"
+            ))
+            .y_desc("reward")
+            .axis_desc_style((FAMILY, 17))
+            .label_style((FAMILY, 15))
+            .y_label_formatter(&tick)
+            .light_line_style(RGBColor(245, 245, 245))
+            .bold_line_style(RGBColor(215, 215, 215))
+            .draw()
+            .map_err(err)?;
+        for r in crippled.iter().filter(|r| r.planner == planner) {
+            let look = Look {
+                color: adaptation_color(r.adaptation),
+                dashed: false,
+            };
+            draw_line(&mut chart, smooth(&r.reward_per_step), look, false)?;
+        }
+    }
+    let entries: Vec<(String, Look)> = adapts
+        .iter()
+        .map(|&a| {
+            (
+                a.label(smcd_sim::methods::LabelStyle::Long).to_string(),
+                Look {
+                    color: adaptation_color(a),
+                    dashed: false,
+                },
+            )
+        })
+        .collect();
+    legend_column(&legend, "adaptation", &entries)?;
+    root.present().map_err(err)?;
+    Ok(())
+}
+
+/// The figure of `smcd ant run` as `<stem>.svg` / `<stem>.png`.
+pub fn save_ant(
+    out: &smcd_sim::ant::ExperimentResult,
+    stem: &Path,
+    formats: &[ImageFormat],
+) -> Result<Vec<PathBuf>> {
+    save_study_figure(StudyFigure::Ant(out), stem, formats, (2000, 1300))
 }
 
 /// A metric name as part of a file name: ASCII letters, digits, `-`, `_` and `.` kept,

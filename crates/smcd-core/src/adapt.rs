@@ -29,6 +29,22 @@ pub trait Adapter: Send {
     fn jacobian_into(&mut self, x: &[f32], out: &mut [f32]) -> Result<()>;
     /// Forget everything observed (start a new task).
     fn reset(&mut self) -> Result<()>;
+    /// The network and mask the adapter currently predicts with, for callers that run the
+    /// network themselves (a planner's batched rollouts), or `None` where the prediction is
+    /// not one network under one mask (the default).
+    fn model_view(&self) -> Option<ModelView<'_>> {
+        None
+    }
+}
+
+/// A network and the mask it runs under: what an [`Adapter`] currently predicts with
+/// ([`Adapter::model_view`]).
+#[derive(Debug, Clone, Copy)]
+pub struct ModelView<'a> {
+    /// The network (with its standardisation, if it has one).
+    pub model: &'a MaskedMlp,
+    /// Eval mode or one shared mask of the model's mask dimension.
+    pub mask: Mask<'a>,
 }
 
 /// The SMCD filter as an [`Adapter`]: predictions with a chosen [`PredictMode`],
@@ -108,6 +124,14 @@ impl Adapter for SmcdAdapter {
     fn jacobian_into(&mut self, x: &[f32], out: &mut [f32]) -> Result<()> {
         self.filter.jacobian_into(x, out)
     }
+    /// The network under the MMSE mask when the predict mode is [`PredictMode::Mmse`]
+    /// (before the first step, the particles' mean mask); `None` for the other modes.
+    fn model_view(&self) -> Option<ModelView<'_>> {
+        (self.mode == PredictMode::Mmse).then(|| ModelView {
+            model: self.filter.model(),
+            mask: Mask::Shared(self.filter.mmse_mask()),
+        })
+    }
     fn reset(&mut self) -> Result<()> {
         self.filter = SmcdFilter::new(
             Arc::clone(self.filter.model()),
@@ -185,6 +209,13 @@ impl Adapter for EvalAdapter {
     fn jacobian_into(&mut self, x: &[f32], out: &mut [f32]) -> Result<()> {
         self.model
             .input_jacobian_into(x, Mask::Eval, out, &mut self.ws)
+    }
+    /// The eval-mode network.
+    fn model_view(&self) -> Option<ModelView<'_>> {
+        Some(ModelView {
+            model: &self.model,
+            mask: Mask::Eval,
+        })
     }
     fn reset(&mut self) -> Result<()> {
         Ok(())
@@ -346,6 +377,13 @@ impl Adapter for GdAdapter {
     fn jacobian_into(&mut self, x: &[f32], out: &mut [f32]) -> Result<()> {
         self.model
             .input_jacobian_into(x, Mask::Eval, out, &mut self.ws)
+    }
+    /// The adapted copy in eval mode.
+    fn model_view(&self) -> Option<ModelView<'_>> {
+        Some(ModelView {
+            model: &self.model,
+            mask: Mask::Eval,
+        })
     }
     fn reset(&mut self) -> Result<()> {
         self.model = (*self.initial).clone();

@@ -79,7 +79,7 @@ pub mod train;
 pub mod vrnn;
 pub mod weights;
 
-pub use adapt::{Adapter, EvalAdapter, GdAdapter, GdConfig, SmcdAdapter};
+pub use adapt::{Adapter, EvalAdapter, GdAdapter, GdConfig, ModelView, SmcdAdapter};
 pub use error::{Error, Result};
 pub use filter::{FilterConfig, MaskInit, PredictMode, SigmaObs, SmcdFilter, StepReport};
 pub use mlp::{

@@ -29,8 +29,8 @@ use serde::{Deserialize, Serialize};
 use smcd_core::rng::splitmix64;
 use smcd_core::vrnn::{LatentEstimate, Vrnn, VrnnAdapter};
 use smcd_core::{
-    Adapter, Error, EvalAdapter, FilterConfig, GdAdapter, GdConfig, MaskedMlp, PredictMode, Result,
-    SmcdAdapter, SmcdFilter, StepReport,
+    Adapter, Error, EvalAdapter, FilterConfig, GdAdapter, GdConfig, MaskedMlp, ModelView,
+    PredictMode, Result, SmcdAdapter, SmcdFilter, StepReport,
 };
 
 use crate::oracle::{ArmAdapter, Oracle, OraclePf, OraclePfConfig};
@@ -442,6 +442,9 @@ impl Adapter for LearnedAdapter {
     }
     fn jacobian_into(&mut self, x: &[f32], out: &mut [f32]) -> Result<()> {
         self.inner_mut().jacobian_into(x, out)
+    }
+    fn model_view(&self) -> Option<ModelView<'_>> {
+        self.inner().model_view()
     }
     fn reset(&mut self) -> Result<()> {
         self.inner_mut().reset()?;

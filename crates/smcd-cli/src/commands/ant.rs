@@ -20,6 +20,7 @@ pub fn run(args: &AntArgs) -> Result<()> {
         AntCommand::Collect(a) => collect(a),
         AntCommand::Train(a) => train(a),
         AntCommand::Eval(a) => eval(a),
+        AntCommand::Run(a) => super::ant_run::run(a),
     }
 }
 

@@ -58,12 +58,16 @@ pub mod body;
 pub mod data;
 pub mod dynamics;
 pub mod env;
+pub mod experiment;
 pub mod mpc;
 pub mod observation;
 
 pub use data::{AntDataset, CollectConfig, collect};
 pub use dynamics::{DynamicsConfig, DynamicsReport, RolloutError, open_loop_error, train_dynamics};
 pub use env::{AntConfig, AntEnv, AntState, Step};
+pub use experiment::{
+    Cell, CellResult, ExperimentConfig, ExperimentResult, Setting, run_experiment, tune_on_holdout,
+};
 pub use mpc::{EvalConfig, EvalResult, PlannerKind, evaluate};
 pub use observation::{OBS_DIM, forward_reward};
 
@@ -225,6 +229,10 @@ pub(crate) mod tag {
     pub const ACTIONS: u64 = 33;
     /// The environment seed of a data-collection episode.
     pub const EPISODE_SEED: u64 = 34;
+    /// The crippled leg of an experiment episode.
+    pub const CRIPPLE: u64 = 35;
+    /// The planner's seed of an experiment episode.
+    pub const PLANNER: u64 = 36;
 
     /// The stream for `(seed, tag, a, b)`.
     pub fn stream(seed: u64, tag: u64, a: u64, b: u64) -> smcd_core::rng::Rng {

@@ -16,7 +16,7 @@ use super::observation::{COM_X, OBS_DIM};
 use super::{ACTION_DIM, CONTROL_DT_S, Leg, SURVIVE_BONUS, tag};
 
 /// Who chooses the actions.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum PlannerKind {
     /// The cross-entropy method through the model.
@@ -48,6 +48,12 @@ impl PlannerKind {
             PlannerKind::Rs => Some(Method::random_shooting()),
             PlannerKind::Random => None,
         }
+    }
+}
+
+impl std::fmt::Display for PlannerKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
     }
 }
 

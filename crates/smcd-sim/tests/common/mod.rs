@@ -87,3 +87,47 @@ pub fn tiny_drone_study() -> smcd_sim::drone::DroneStudyConfig {
         },
     }
 }
+
+/// A quadruped dynamics model small enough for a debug-build test: 8 random-action
+/// episodes of 50 steps (the last one held out), `49 → 32 → 41` ReLU with dropout 0.5 on
+/// the hidden layer, 2 epochs. Returns the data too.
+pub fn tiny_ant_model() -> (std::sync::Arc<MaskedMlp>, smcd_sim::ant::AntDataset) {
+    use smcd_sim::ant::{CollectConfig, DynamicsConfig, collect, train_dynamics};
+    let data = collect(
+        &CollectConfig {
+            episodes: 8,
+            steps_per_episode: 50,
+            ..Default::default()
+        },
+        &|_, _| {},
+    )
+    .unwrap();
+    let (model, _) = train_dynamics(
+        &data,
+        &DynamicsConfig {
+            hidden: vec![32],
+            dropout: 0.5,
+            epochs: 2,
+            batch_size: 64,
+            holdout_fraction: 0.125,
+            ..Default::default()
+        },
+        &mut |_| {},
+    )
+    .unwrap();
+    (std::sync::Arc::new(model), data)
+}
+
+/// The crippled-leg experiment at its smallest: all 18 cells, 2 episodes of 4 steps,
+/// horizon 3, 16 particles.
+pub fn tiny_ant_experiment() -> smcd_sim::ant::ExperimentConfig {
+    let mut config = smcd_sim::ant::ExperimentConfig {
+        episodes: 2,
+        steps: 4,
+        horizon: 3,
+        seed: 5,
+        ..Default::default()
+    };
+    config.adaptation.filter.n_particles = 16;
+    config
+}

@@ -145,3 +145,42 @@ def test_standardization_round_trips_and_is_applied():
         net.with_standardization(st["in_mean"], np.zeros(4), st["out_mean"], st["out_std"])
     with pytest.raises(smcd.InvalidParameterError, match="all four"):
         net.with_standardization(st["in_mean"])
+
+
+def test_experiment_rows_match_ant_json_and_repeat():
+    rng = np.random.default_rng(4)
+    w = [rng.normal(0, 0.2, (16, 49)), rng.normal(0, 0.05, (41, 16))]
+    net = smcd.MaskedMlp(w, [np.zeros(16), np.zeros(41)], dropout=0.5, mask_layers="last")
+    config = ant.experiment_config(episodes=1, steps=3, horizon=2, seed=2)
+    config["adaptation"]["filter"]["n_particles"] = 16
+    out = ant.run_experiment(net, config)
+    rows = out["results"]
+    assert len(rows) == 18
+    cells = [(r["planner"], r["adapt"], r["setting"]) for r in rows]
+    assert cells == [
+        (p, a, s)
+        for p in ("cem", "mppi", "rs")
+        for a in ("none", "smcd", "gd")
+        for s in ("intact", "crippled")
+    ]
+    for r in rows:
+        for key in ("return_mean", "return_std", "speed_mean"):
+            assert np.isfinite(r[key])
+        assert (r["episodes"], r["steps"]) == (1, 3)
+        assert len(r["reward_per_step"]) == 3
+        assert r["return_mean"] == pytest.approx(sum(r["reward_per_step"]))
+    assert out["config"]["steps"] == 3
+    again = ant.run_experiment(net, config)["results"]
+    assert [r["returns"] for r in again] == [r["returns"] for r in rows]
+
+
+def test_experiment_bad_settings_are_precise():
+    with pytest.raises(KeyError, match="unknown experiment settings"):
+        ant.experiment_config(episode=3)
+    with pytest.raises(smcd.InvalidParameterError, match='profile: expected "default" or "paper"'):
+        ant.experiment_config("huge")
+    net = smcd.MaskedMlp(
+        [np.zeros((8, 49)), np.zeros((41, 8))], [np.zeros(8), np.zeros(41)], dropout=0.5
+    )
+    with pytest.raises(smcd.SmcdError, match="episodes, steps and horizon must be at least 1"):
+        ant.run_experiment(net, ant.experiment_config(steps=0))

@@ -540,6 +540,9 @@ class Planner:
     @property
     def method(self) -> str: ...
 
+def _ant_experiment_config(profile: str) -> str: ...
+def _ant_experiment(model: MaskedMlp, config: str) -> str: ...
+
 # The drone landing task (wrapped by ``smcd.drone``). Settings and results are JSON text of
 # smcd-sim's serde types.
 _drone_state_names: tuple[str, ...]

@@ -10,17 +10,30 @@
   reward on the predicted delta; :data:`FORWARD_REWARD_WEIGHTS` and
   :data:`FORWARD_REWARD_OFFSET` give the quadruped's (forward velocity plus 0.05).
 
+- :func:`run_experiment`: the crippled-leg experiment (``smcd ant run``'s cells) with a
+  dynamics model, returning the rows of ``ant.json``; :func:`experiment_config` gives its
+  settings.
+
 The robot never terminates; episodes are truncated at ``max_episode_steps`` (1000).
 """
 
 from __future__ import annotations
 
+import json
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
-from smcd._smcd import _ANT_ACTION_DIM, _ANT_OBS_DIM, Planner, _AntCore
+from smcd._smcd import (
+    _ANT_ACTION_DIM,
+    _ANT_OBS_DIM,
+    MaskedMlp,
+    Planner,
+    _ant_experiment,
+    _ant_experiment_config,
+    _AntCore,
+)
 
 OBS_DIM: int = _ANT_OBS_DIM
 ACTION_DIM: int = _ANT_ACTION_DIM
@@ -95,3 +108,30 @@ __all__ = [
     "AntEnv",
     "Planner",
 ]
+
+
+def experiment_config(profile: str = "default", **overrides: Any) -> dict[str, Any]:
+    """The crippled-leg experiment's settings: ``"default"`` (``smcd ant run``'s embedded
+    default: the 18 cells, 4 episodes of 100 steps, horizon 10) or ``"paper"`` (110 episodes
+    of 1000 steps, horizon 30), with top-level keys replaced by ``overrides`` (``episodes``,
+    ``steps``, ``horizon``, ``seed``, ``planners``, ``adaptations``, ``settings``,
+    ``adaptation``)."""
+    config: dict[str, Any] = json.loads(_ant_experiment_config(profile))
+    unknown = set(overrides) - set(config)
+    if unknown:
+        raise KeyError(f"unknown experiment settings {sorted(unknown)}; known: {sorted(config)}")
+    config.update(overrides)
+    return config
+
+
+def run_experiment(model: MaskedMlp, config: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Every planner x adaptation x setting cell of ``config`` (default:
+    :func:`experiment_config`) with the dynamics ``model`` (``[obs, action] -> obs delta``,
+    as ``smcd ant train`` writes it). Returns ``{"results": [...], "config": {...}}``, each
+    row with ``planner``, ``adapt``, ``setting``, ``return_mean``, ``return_std``,
+    ``speed_mean``, ``episodes``, ``steps`` (as ``ant.json``'s) and the per-step rewards.
+    The GIL is released throughout; the numbers are those of the CLI for the same model and
+    settings."""
+    text = _ant_experiment(model, json.dumps(experiment_config() if config is None else config))
+    out: dict[str, Any] = json.loads(text)
+    return out

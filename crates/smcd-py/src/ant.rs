@@ -2,16 +2,17 @@
 //!
 //! `_AntCore` is one simulated robot (`python/smcd/ant.py` wraps it in the gymnasium API);
 //! `Planner` runs CEM, MPPI or random shooting through a `MaskedMlp` dynamics model with
-//! a linear reward on the predicted state delta. Both release the GIL while they compute.
+//! a linear reward on the predicted state delta; `_ant_experiment` runs the crippled-leg
+//! experiment. All release the GIL while they compute.
 
 use numpy::PyArrayDyn;
 use pyo3::prelude::*;
 use smcd_core::plan::{self, ActionBounds, LinearDeltaReward, Method, ModelRollout, PlanScratch};
 use smcd_core::{Mask, MaskedMlp};
-use smcd_sim::ant::{ACTION_DIM, AntConfig, AntEnv, Leg, OBS_DIM};
+use smcd_sim::ant::{ACTION_DIM, AntConfig, AntEnv, ExperimentConfig, Leg, OBS_DIM};
 
 use crate::arrays::{self, Accept, exact, output};
-use crate::errors::CoreResultExt;
+use crate::errors::{CoreResultExt, Kind, err};
 use crate::model::PyMaskedMlp;
 
 /// One quadruped (the core of `smcd.ant.AntEnv`).
@@ -176,6 +177,37 @@ impl PyPlanner {
 }
 
 /// Register the classes on `smcd._smcd`.
+/// The crippled-leg experiment's settings as JSON: `"default"` (the embedded default of
+/// `smcd ant run`) or `"paper"` (the appendix's scale).
+#[pyfunction(name = "_ant_experiment_config")]
+fn experiment_config(profile: &str) -> PyResult<String> {
+    let config = match profile {
+        "default" => ExperimentConfig::default(),
+        "paper" => ExperimentConfig::paper(),
+        _ => {
+            return Err(err(
+                Kind::InvalidParameter,
+                format!("profile: expected \"default\" or \"paper\", got {profile:?}"),
+            ));
+        }
+    };
+    Ok(serde_json::to_string(&config).expect("the settings serialize"))
+}
+
+/// The crippled-leg experiment (`smcd_sim::ant::run_experiment`) with `model` and the
+/// settings `config` (JSON of `ExperimentConfig`), the GIL released: JSON of
+/// `{"results": [...], "config": {...}}`, the rows of `ant.json`.
+#[pyfunction(name = "_ant_experiment")]
+fn experiment(py: Python<'_>, model: &PyMaskedMlp, config: &str) -> PyResult<String> {
+    let config: ExperimentConfig = serde_json::from_str(config)
+        .map_err(|e| err(Kind::InvalidParameter, format!("config: {e}")))?;
+    let model = std::sync::Arc::clone(&model.inner);
+    let result = py
+        .detach(|| smcd_sim::ant::run_experiment(&model, &config, &|_, _| {}))
+        .py()?;
+    Ok(serde_json::to_string(&result).expect("the results serialize"))
+}
+
 pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     // Set, not added: `smcd.ant` re-exports these, so they stay out of `_smcd.__all__`
     // (which the top-level package mirrors), as the drone's classes do.
@@ -184,5 +216,12 @@ pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.setattr("Planner", py.get_type::<PyPlanner>())?;
     m.setattr("_ANT_OBS_DIM", OBS_DIM)?;
     m.setattr("_ANT_ACTION_DIM", ACTION_DIM)?;
+    for f in [
+        wrap_pyfunction!(experiment_config, m)?,
+        wrap_pyfunction!(experiment, m)?,
+    ] {
+        let name = f.getattr("__name__")?;
+        m.setattr(name.cast::<pyo3::types::PyString>()?, &f)?;
+    }
     Ok(())
 }

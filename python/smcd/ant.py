@@ -112,7 +112,7 @@ __all__ = [
 
 def experiment_config(profile: str = "default", **overrides: Any) -> dict[str, Any]:
     """The crippled-leg experiment's settings: ``"default"`` (``smcd ant run``'s embedded
-    default: the 18 cells, 4 episodes of 100 steps, horizon 10) or ``"paper"`` (110 episodes
+    default: the 18 cells, 6 episodes of 100 steps, horizon 10) or ``"paper"`` (110 episodes
     of 1000 steps, horizon 30), with top-level keys replaced by ``overrides`` (``episodes``,
     ``steps``, ``horizon``, ``seed``, ``planners``, ``adaptations``, ``settings``,
     ``adaptation``)."""

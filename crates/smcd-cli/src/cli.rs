@@ -97,8 +97,8 @@ pub enum AntCommand {
 /// Scale of `smcd ant run`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum AntProfile {
-    /// The embedded default: 100,000 transitions, 2 × 256, 4 episodes × 100 steps per
-    /// cell, horizon 10 (about 10 minutes on 2 cores).
+    /// The embedded default: 100,000 transitions, 2 × 256 at dropout 0.1, 6 episodes × 100
+    /// steps per cell, horizon 10 (5–12 minutes on 2 cores, by their load).
     Default,
     /// The appendix's scale: 1,000,000 transitions, 3 × 1024 at dropout 0.5, 110 episodes
     /// × 1000 steps per cell, horizon 30 (for a bigger machine: days on 2 cores).

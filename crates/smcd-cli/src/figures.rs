@@ -1033,6 +1033,7 @@ fn ant_figure<DB: DrawingBackend>(
             .y_desc("reward")
             .axis_desc_style((FAMILY, 17))
             .label_style((FAMILY, 15))
+            .x_label_formatter(&|v: &f64| format!("{v:.0}"))
             .y_label_formatter(&tick)
             .light_line_style(RGBColor(245, 245, 245))
             .bold_line_style(RGBColor(215, 215, 215))

@@ -349,16 +349,12 @@ fn print_table(result: &ExperimentResult) {
             );
         }
     }
-    if let (Some(none), Some(smcd)) = (
-        result.cell(PlannerKind::Cem, Adaptation::None, Setting::Crippled),
-        result.cell(PlannerKind::Cem, Adaptation::Smcd, Setting::Crippled),
-    ) {
+    if let Some(smcd) = result.cell(PlannerKind::Cem, Adaptation::Smcd, Setting::Crippled) {
         println!(
-            "  CEM planning step with SMCD: {:.1} ms plan + {:.2} ms filter = {:.2}× the planning step alone ({:.1} ms, None)",
+            "  CEM with SMCD, per control step: planning {:.1} ms, filter update {:.2} ms: {:.3}× the planning alone (medians; cells run side by side)",
             smcd.plan_ms_median,
             smcd.adapt_ms_median,
-            (smcd.plan_ms_median + smcd.adapt_ms_median) / none.plan_ms_median,
-            none.plan_ms_median
+            (smcd.plan_ms_median + smcd.adapt_ms_median) / smcd.plan_ms_median,
         );
     }
 }

@@ -85,16 +85,17 @@ pub const ADAPTATIONS: [Adaptation; 3] = [Adaptation::None, Adaptation::Smcd, Ad
 /// The planners of the experiment.
 pub const PLANNERS: [PlannerKind; 3] = [PlannerKind::Cem, PlannerKind::Mppi, PlannerKind::Rs];
 
-/// SMCD's defaults for the quadruped: 100 particles, observation noise σ = 0.5 and flip
-/// probability 0.005, as chosen by [`tune_on_holdout`] on the embedded default's held-out
-/// intact episodes (docs/quadruped.md); GD: Adam at 1e-3, one step per observation over
-/// the last 16.
+/// The adapters' settings before [`tune_on_holdout`] chooses SMCD's σ and flip probability
+/// and GD's learning rate (`smcd ant run` always does): 100 particles, σ = 0.5 and flip
+/// probability 0.001 (the choice on the embedded default's held-out intact episodes,
+/// docs/quadruped.md), the MMSE mask; GD: Adam at 1e-3, one step per observation over the
+/// last 16.
 pub fn default_adaptation() -> AdaptationConfig {
     AdaptationConfig {
         filter: FilterConfig {
             n_particles: 100,
             sigma_obs: SigmaObs::Scalar(0.5),
-            flip_prob: 0.005,
+            flip_prob: 0.001,
             ..FilterConfig::default()
         },
         predict_mode: PredictMode::Mmse,
@@ -125,13 +126,14 @@ pub struct ExperimentConfig {
 }
 
 impl Default for ExperimentConfig {
-    /// The embedded default: the 18 cells, 4 episodes of 100 steps each, horizon 10.
+    /// The embedded default: the 18 cells, 6 episodes of 100 steps each, horizon 10 (at
+    /// horizon 30 the default model's compounding error made CEM plan worse than at 10).
     fn default() -> Self {
         ExperimentConfig {
             planners: PLANNERS.to_vec(),
             adaptations: ADAPTATIONS.to_vec(),
             settings: Setting::ALL.to_vec(),
-            episodes: 4,
+            episodes: 6,
             steps: 100,
             horizon: 10,
             seed: 0,

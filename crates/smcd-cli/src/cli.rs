@@ -268,6 +268,9 @@ pub struct PredictArgs {
     /// Also write an MCAP log (the grid's cells and the configuration).
     #[arg(long, value_name = "MCAP")]
     pub log: Option<PathBuf>,
+    /// Live view.
+    #[command(flatten)]
+    pub live: LiveArgs,
     /// Print one JSON object instead of a table.
     #[arg(long)]
     pub json: bool,
@@ -309,9 +312,28 @@ pub struct ControlArgs {
     /// filter state, a 3D scene).
     #[arg(long, value_name = "MCAP")]
     pub log: Option<PathBuf>,
+    /// Live view (the same channels as `--log`).
+    #[command(flatten)]
+    pub live: LiveArgs,
     /// Print one JSON object instead of a table.
     #[arg(long)]
     pub json: bool,
+}
+
+/// The Foxglove SDK's default port of its WebSocket server.
+pub const LIVE_PORT_DEFAULT: u16 = 8765;
+
+/// Watching a command's log live in Foxglove.
+#[derive(Debug, Clone, Args)]
+pub struct LiveArgs {
+    /// Also send the log's channels to a Foxglove WebSocket server on 127.0.0.1 (its URL is
+    /// printed on stderr) while the command runs; steps go out no faster than simulated time.
+    /// Needs smcd built with the `live` feature.
+    #[arg(long)]
+    pub live: bool,
+    /// Port of the live server (0: any free port).
+    #[arg(long, default_value_t = LIVE_PORT_DEFAULT, requires = "live", value_name = "PORT")]
+    pub live_port: u16,
 }
 
 /// Image formats of `smcd plot`.
@@ -360,6 +382,9 @@ pub struct RunArgs {
     /// Retrain the models even if the cached ones match the configuration.
     #[arg(long)]
     pub retrain: bool,
+    /// Live view of `run.mcap`'s channels.
+    #[command(flatten)]
+    pub live: LiveArgs,
     /// Seed, threads, quiet.
     #[command(flatten)]
     pub common: CommonArgs,

@@ -8,12 +8,15 @@
 //!   `plot`;
 //! - `setup`: from options to smcd-sim settings, and the two experiments with progress bars;
 //! - `recording`: the observer that records repetition 0 of the control experiment;
-//! - `mcap_log`, `figures`, `tables`: the MCAP log, the plots and the text tables, from
-//!   the results;
+//! - `mcap_log`: an MCAP log through the Foxglove SDK (file and `--live` server), with
+//!   `arm_log` (the two-link topics), `scene_log` (3D episodes of rigid bodies) and
+//!   `robot_log` (the drone's and the quadruped's logs on it);
+//! - `figures`, `tables`: the plots and the text tables, from the results;
 //! - `models`: training, the model cache and loading;
 //! - `progress`: progress bars and notes on stderr.
 #![forbid(unsafe_code)]
 
+mod arm_log;
 mod cli;
 mod commands;
 mod figures;
@@ -22,6 +25,16 @@ mod models;
 mod progress;
 mod recording;
 mod results;
+#[expect(
+    dead_code,
+    reason = "the 3D logs of the drone and ant commands to come; exercised by their unit tests"
+)]
+mod robot_log;
+#[expect(
+    dead_code,
+    reason = "the rigid-body episodes of the drone and ant commands to come (the arm's log uses its scene helpers); exercised by its unit tests"
+)]
+mod scene_log;
 mod setup;
 mod tables;
 

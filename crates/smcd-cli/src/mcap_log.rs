@@ -1,371 +1,66 @@
-//! MCAP logs (DESIGN §7): JSON-encoded channels with JSON Schemas, nanosecond log times
-//! (simulated time, `k · dt`), zstd-compressed chunks, and a metadata record `smcd` with the
-//! full configuration, the seed, the command line and the version.
+//! MCAP logs (DESIGN §7) through the Foxglove SDK (`foxglove` crate): one log is a
+//! [`foxglove::Context`] whose channels go to an MCAP file and, with `--live`, to a
+//! Foxglove WebSocket server on 127.0.0.1 ([`LiveServer`]), so the same channels can be
+//! watched while a command runs.
 //!
-//! Topics of a control log, for every method (`<m>` is its slug: `m_smcd`, `oracle_pf`, …):
+//! - Foxglove's well-known schemas (`foxglove.SceneUpdate`, `foxglove.FrameTransform`) are
+//!   the SDK's typed messages, written as protobuf (schema encoding `protobuf`, a
+//!   `FileDescriptorSet`).
+//! - smcd's own messages are serde + schemars types ([`JsonMessage`]), written as JSON with
+//!   a JSON Schema (draft 7, definitions inlined: Foxglove's reader takes no `$ref`) named
+//!   `smcd.<Type>`.
+//! - Log times are nanoseconds of simulated time (`k · dt`); chunks are zstd-compressed; a
+//!   metadata record `smcd` holds the version, the command line, the seed and the whole
+//!   configuration as JSON (and the control task's `dt_s` and target speed if it has one).
+//! - With a live server, steps are sent no faster than simulated time ([`McapLog::advance_to`]),
+//!   so a log written after a fast experiment still plays at its own pace.
 //!
-//! | topic | schema | what |
-//! |---|---|---|
-//! | `/control/<m>/joint_state` | `smcd.ArmState` | q, q̇, u and the true link lengths |
-//! | `/control/<m>/target` | `smcd.Target` | the moving target |
-//! | `/control/<m>/end_effector` | `smcd.EndEffector` | true and predicted end effector, errors |
-//! | `/control/<m>/error_stats` | `smcd.ControlStats` | mean ± std error over every repetition |
-//! | `/control/<m>/filter` | `smcd.FilterState` | SMCD: ESS, log evidence, MMSE mask |
-//! | `/control/<m>/link_estimate` | `smcd.LinkEstimate` | Oracle+PF: estimated link lengths |
-//! | `/control/<m>/scene` | `foxglove.SceneUpdate` | the arm, its target and trail in 3D |
-//! | `/tf` | `foxglove.FrameTransform` | `world` → `arm/<m>`: the arms side by side |
-//!
-//! A look-ahead log has `/lookahead/cells` (`smcd.LookaheadCell`), one message per cell.
-//! Open a file in Foxglove and add a 3D panel (fixed frame `world`) to watch every method's
-//! arm follow its target; plot `/control/m_smcd/end_effector.error_m` against time.
+//! The topics: [`arm_log`](crate::arm_log) (two-link arm: look-ahead cells and control),
+//! [`scene_log`](crate::scene_log) (3D episodes of rigid bodies: the quadruped, the drone).
 
-use std::collections::BTreeMap;
 use std::fs::File;
-use std::io::BufWriter;
+use std::io::{self, BufWriter, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex, PoisonError};
+use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context as _, Result, anyhow, bail};
+use foxglove::{
+    Channel, Context, Encode, McapCompression, McapWriteOptions, McapWriterHandle, Schema,
+};
+use schemars::JsonSchema;
+use schemars::generate::SchemaSettings;
 use serde::Serialize;
-use serde_json::{Value, json};
-use smcd_sim::control::ControlTrace;
+use serde_json::json;
 
-use crate::recording::{FilterSample, LinkSample, Recording};
-use crate::results::{ConfigRecord, ControlOutput, PredictOutput, command_line, version};
-
-/// The JSON Schemas this crate writes, by name (files under `schemas/`).
-pub const SCHEMAS: &[(&str, &str)] = &[
-    (
-        "foxglove.SceneUpdate",
-        include_str!("../schemas/foxglove.SceneUpdate.json"),
-    ),
-    (
-        "foxglove.FrameTransform",
-        include_str!("../schemas/foxglove.FrameTransform.json"),
-    ),
-    (
-        "smcd.ArmState",
-        include_str!("../schemas/smcd.ArmState.json"),
-    ),
-    ("smcd.Target", include_str!("../schemas/smcd.Target.json")),
-    (
-        "smcd.EndEffector",
-        include_str!("../schemas/smcd.EndEffector.json"),
-    ),
-    (
-        "smcd.ControlStats",
-        include_str!("../schemas/smcd.ControlStats.json"),
-    ),
-    (
-        "smcd.FilterState",
-        include_str!("../schemas/smcd.FilterState.json"),
-    ),
-    (
-        "smcd.LinkEstimate",
-        include_str!("../schemas/smcd.LinkEstimate.json"),
-    ),
-    (
-        "smcd.LookaheadCell",
-        include_str!("../schemas/smcd.LookaheadCell.json"),
-    ),
-];
+use crate::cli::LiveArgs;
+use crate::results::{ConfigRecord, command_line, version};
 
 /// Name of the metadata record.
 pub const METADATA_NAME: &str = "smcd";
 
-/// Spacing of the arms in the 3D scene (m): reach ≤ 2.5, targets within 1.5 of the base.
-const GRID_SPACING_M: f64 = 5.5;
-/// Arms per row in the 3D scene.
-const GRID_COLUMNS: usize = 4;
+/// The only address the live server binds.
+#[cfg(feature = "live")]
+pub const LIVE_HOST: &str = "127.0.0.1";
 
-/// An MCAP file being written.
-pub struct McapLog {
-    writer: mcap::Writer<BufWriter<File>>,
-    schemas: BTreeMap<&'static str, u16>,
-    channels: BTreeMap<String, u16>,
-    sequences: BTreeMap<u16, u32>,
-    path: PathBuf,
-}
-
-impl std::fmt::Debug for McapLog {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("McapLog")
-            .field("path", &self.path)
-            .finish_non_exhaustive()
-    }
-}
-
-/// Nanoseconds of `seconds` (simulated time).
-fn nanos(seconds: f64) -> u64 {
+/// Nanoseconds of `seconds` (simulated time; negative and NaN give 0).
+pub fn nanos(seconds: f64) -> u64 {
     (seconds * 1e9).round().max(0.0) as u64
 }
 
-/// `{sec, nsec}` of a nanosecond time.
-fn stamp(ns: u64) -> Value {
-    json!({"sec": ns / 1_000_000_000, "nsec": ns % 1_000_000_000})
+/// A Foxglove timestamp of a nanosecond log time.
+pub fn timestamp(ns: u64) -> foxglove::messages::Timestamp {
+    // Simulated times stay far below u32::MAX seconds (136 years).
+    let sec = u32::try_from(ns / 1_000_000_000).unwrap_or(u32::MAX);
+    foxglove::messages::Timestamp::new(sec, (ns % 1_000_000_000) as u32)
 }
 
 /// A JSON number, or 0 for a non-finite value (JSON has no NaN; the schemas say number).
-fn finite(v: f64) -> f64 {
+pub fn finite(v: f64) -> f64 {
     if v.is_finite() { v } else { 0.0 }
 }
 
-impl McapLog {
-    /// Create `path` and write the metadata record (configuration, seed, version, and the
-    /// control task's time step and target speed if it has one).
-    pub fn create(path: &Path, config: &impl ConfigRecord) -> Result<Self> {
-        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-        }
-        let file = File::create(path).with_context(|| format!("creating {}", path.display()))?;
-        let options = mcap::WriteOptions::new()
-            .compression(Some(mcap::Compression::Zstd))
-            .profile("")
-            .library(format!("smcd {} (mcap-rs)", version()));
-        let mut writer = options
-            .create(BufWriter::new(file))
-            .with_context(|| format!("starting MCAP {}", path.display()))?;
-        // Numbers are written as JSON writes them.
-        let mut metadata = BTreeMap::new();
-        metadata.insert("version".to_string(), version().to_string());
-        metadata.insert("command".to_string(), command_line());
-        metadata.insert(
-            "config".to_string(),
-            serde_json::to_value(config)?.to_string(),
-        );
-        metadata.insert("seed".to_string(), json!(config.seed()).to_string());
-        if let Some((dt_s, speed)) = config.control_task() {
-            metadata.insert("dt_s".to_string(), json!(dt_s).to_string());
-            metadata.insert("target_speed_rad_s".to_string(), json!(speed).to_string());
-        }
-        writer.write_metadata(&mcap::records::Metadata {
-            name: METADATA_NAME.into(),
-            metadata,
-        })?;
-        Ok(McapLog {
-            writer,
-            schemas: BTreeMap::new(),
-            channels: BTreeMap::new(),
-            sequences: BTreeMap::new(),
-            path: path.to_path_buf(),
-        })
-    }
-
-    /// The channel of `topic` with JSON Schema `schema`, added on first use.
-    fn channel(&mut self, topic: &str, schema: &'static str, method: Option<&str>) -> Result<u16> {
-        if let Some(&id) = self.channels.get(topic) {
-            return Ok(id);
-        }
-        let schema_id = match self.schemas.get(schema) {
-            Some(&id) => id,
-            None => {
-                let Some((_, text)) = SCHEMAS.iter().find(|(n, _)| *n == schema) else {
-                    bail!("no JSON Schema named {schema}");
-                };
-                let id = self
-                    .writer
-                    .add_schema(schema, "jsonschema", text.as_bytes())?;
-                self.schemas.insert(schema, id);
-                id
-            }
-        };
-        let mut meta = BTreeMap::new();
-        if let Some(m) = method {
-            meta.insert("method".to_string(), m.to_string());
-        }
-        let id = self.writer.add_channel(schema_id, topic, "json", &meta)?;
-        self.channels.insert(topic.to_string(), id);
-        Ok(id)
-    }
-
-    /// Write one JSON message.
-    fn write(&mut self, channel: u16, log_time_ns: u64, msg: &impl Serialize) -> Result<()> {
-        let data = serde_json::to_vec(msg)?;
-        let seq = self.sequences.entry(channel).or_insert(0);
-        *seq += 1;
-        self.writer.write_to_known_channel(
-            &mcap::records::MessageHeader {
-                channel_id: channel,
-                sequence: *seq,
-                log_time: log_time_ns,
-                publish_time: log_time_ns,
-            },
-            &data,
-        )?;
-        Ok(())
-    }
-
-    /// The cells of a look-ahead grid on `/lookahead/cells` (log time 0).
-    pub fn lookahead(&mut self, out: &PredictOutput) -> Result<()> {
-        let ch = self.channel("/lookahead/cells", "smcd.LookaheadCell", None)?;
-        for row in &out.results {
-            self.write(ch, 0, row)?;
-        }
-        Ok(())
-    }
-
-    /// Repetition 0 of every method of a control experiment, its filters, a 3D scene, and
-    /// the error statistics over every repetition.
-    pub fn control(&mut self, out: &ControlOutput, rec: &Recording) -> Result<()> {
-        let dt = out.config.experiment.control.dt_s;
-        let reps = out.config.experiment.repetitions;
-        let tf = self.channel("/tf", "foxglove.FrameTransform", None)?;
-        struct Arm<'a> {
-            trace: &'a ControlTrace,
-            label: &'a str,
-            joint: u16,
-            target: u16,
-            ee: u16,
-            stats: u16,
-            scene: u16,
-            filter: Option<(u16, &'a Vec<FilterSample>)>,
-            links: Option<(u16, &'a Vec<LinkSample>)>,
-            frame: String,
-            offset: [f64; 2],
-            color: [f64; 3],
-        }
-        let mut arms = Vec::with_capacity(rec.traces.len());
-        for (i, trace) in rec.traces.iter().enumerate() {
-            let label = trace.method.as_str();
-            let s = slug(label);
-            let topic = |name: &str| format!("/control/{s}/{name}");
-            let filter = match rec.filters.get(label) {
-                Some(v) => Some((
-                    self.channel(&topic("filter"), "smcd.FilterState", Some(label))?,
-                    v,
-                )),
-                None => None,
-            };
-            let links = match rec.links.get(label) {
-                Some(v) => Some((
-                    self.channel(&topic("link_estimate"), "smcd.LinkEstimate", Some(label))?,
-                    v,
-                )),
-                None => None,
-            };
-            arms.push(Arm {
-                trace,
-                label,
-                joint: self.channel(&topic("joint_state"), "smcd.ArmState", Some(label))?,
-                target: self.channel(&topic("target"), "smcd.Target", Some(label))?,
-                ee: self.channel(&topic("end_effector"), "smcd.EndEffector", Some(label))?,
-                stats: self.channel(&topic("error_stats"), "smcd.ControlStats", Some(label))?,
-                scene: self.channel(&topic("scene"), "foxglove.SceneUpdate", Some(label))?,
-                filter,
-                links,
-                frame: format!("arm/{s}"),
-                offset: [
-                    (i % GRID_COLUMNS) as f64 * GRID_SPACING_M,
-                    -((i / GRID_COLUMNS) as f64) * GRID_SPACING_M,
-                ],
-                color: scene_color(i),
-            });
-        }
-        // Time order: every arm's messages of step k before any of step k + 1.
-        let n_steps = rec
-            .traces
-            .iter()
-            .map(|t| t.error_m.len())
-            .max()
-            .unwrap_or(0);
-        for k in 0..n_steps {
-            for arm in &arms {
-                let Arm { trace, label, .. } = *arm;
-                if k >= trace.error_m.len() {
-                    continue;
-                }
-                let t = k as f64 * dt;
-                let ns = nanos(t);
-                let head = |m: &mut Value| {
-                    m["method"] = json!(label);
-                    m["step"] = json!(k);
-                    m["time_s"] = json!(t);
-                };
-                let q = trace.joint_angles_rad[k];
-                let l = trace.link_lengths[k];
-                let mut joint = json!({
-                    "joint_angles_rad": q,
-                    "joint_velocities_rad_s": trace.joint_velocities_rad_s[k],
-                    "control_rad_s2": trace.control_rad_s2[k].map(finite),
-                    "link_lengths": {"l1_m": l.l1_m, "l2_m": l.l2_m},
-                });
-                head(&mut joint);
-                self.write(arm.joint, ns, &joint)?;
-                let g = trace.target_m[k];
-                let mut target = json!({
-                    "position": {"x": g[0], "y": g[1]},
-                    "radius_m": trace.start.radius_m,
-                });
-                head(&mut target);
-                self.write(arm.target, ns, &target)?;
-                let (x, p) = (trace.end_effector_true_m[k], trace.end_effector_pred_m[k]);
-                let mut ee = json!({
-                    "true_position": {"x": x[0], "y": x[1]},
-                    "predicted_position": {"x": finite(p[0]), "y": finite(p[1])},
-                    "target": {"x": g[0], "y": g[1]},
-                    "error_m": trace.error_m[k],
-                    "prediction_error_m": finite((p[0] - x[0]).hypot(p[1] - x[1])),
-                });
-                head(&mut ee);
-                self.write(arm.ee, ns, &ee)?;
-                if let Some(row) = out.at(label, k) {
-                    let mut st = json!({
-                        "repetitions": reps,
-                        "mean_error_m": row.mean_error_m,
-                        "std_error_m": row.std_error_m,
-                    });
-                    head(&mut st);
-                    self.write(arm.stats, ns, &st)?;
-                }
-                if let Some((ch, f)) = arm.filter.and_then(|(ch, v)| v.get(k).map(|f| (ch, f))) {
-                    let mut m = serde_json::to_value(f)?;
-                    for key in [
-                        "ess",
-                        "ess_fraction",
-                        "log_evidence",
-                        "log_evidence_increment",
-                        "max_log_likelihood",
-                    ] {
-                        m[key] = json!(finite(m[key].as_f64().unwrap_or(0.0)));
-                    }
-                    head(&mut m);
-                    self.write(ch, ns, &m)?;
-                }
-                if let Some((ch, e)) = arm.links.and_then(|(ch, v)| v.get(k).map(|e| (ch, e))) {
-                    let mut m = serde_json::to_value(e)?;
-                    head(&mut m);
-                    self.write(ch, ns, &m)?;
-                }
-                self.write(
-                    tf,
-                    ns,
-                    &json!({
-                        "timestamp": stamp(ns),
-                        "parent_frame_id": "world",
-                        "child_frame_id": arm.frame,
-                        "translation": {"x": arm.offset[0], "y": arm.offset[1], "z": 0.0},
-                        "rotation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0},
-                    }),
-                )?;
-                self.write(
-                    arm.scene,
-                    ns,
-                    &scene_update(trace, k, ns, &arm.frame, arm.color),
-                )?;
-            }
-        }
-        Ok(())
-    }
-
-    /// Write the summary section and close the file.
-    pub fn finish(mut self) -> Result<()> {
-        self.writer
-            .finish()
-            .with_context(|| format!("finishing MCAP {}", self.path.display()))?;
-        Ok(())
-    }
-}
-
-/// A topic-safe slug of a method label: `M+SMCD` → `m_smcd`, `Oracle+PF` → `oracle_pf`.
+/// A topic-safe slug of a label: `M+SMCD` → `m_smcd`, `Oracle+PF` → `oracle_pf`.
 pub fn slug(label: &str) -> String {
     label
         .chars()
@@ -379,150 +74,367 @@ pub fn slug(label: &str) -> String {
         .collect()
 }
 
-/// A distinct colour per method (RGB in [0, 1]).
-fn scene_color(i: usize) -> [f64; 3] {
-    const C: [[f64; 3]; 8] = [
-        [0.10, 0.10, 0.10],
-        [0.50, 0.50, 0.50],
-        [0.12, 0.47, 0.71],
-        [0.17, 0.63, 0.17],
-        [0.84, 0.15, 0.16],
-        [0.58, 0.40, 0.74],
-        [1.00, 0.50, 0.05],
-        [0.55, 0.34, 0.29],
-    ];
-    C[i % C.len()]
+/// One of smcd's own messages: a serde + schemars type logged as JSON with its JSON
+/// Schema under [`JsonMessage::SCHEMA_NAME`]. Fields must be plain (numbers, strings,
+/// booleans, arrays, nested structs): no `Option` (a nullable type) and no NaN (written as
+/// `null`; use [`finite`]).
+pub trait JsonMessage: Serialize + JsonSchema {
+    /// The schema's name in the log, `smcd.<Type>`.
+    const SCHEMA_NAME: &'static str;
 }
 
-fn rgba(c: [f64; 3], a: f64) -> Value {
-    json!({"r": c[0], "g": c[1], "b": c[2], "a": a})
+/// A [`JsonMessage`] as the SDK logs it (`Channel<Json<T>>`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Json<T>(pub T);
+
+/// The JSON Schema of `T` as the log stores it: draft 7, subschemas inlined, titled with its
+/// schema name.
+pub fn json_schema<T: JsonMessage>() -> serde_json::Value {
+    let settings = SchemaSettings::draft07().with(|s| s.inline_subschemas = true);
+    let schema = settings.into_generator().into_root_schema_for::<T>();
+    let mut value = serde_json::to_value(schema).unwrap_or_else(|_| json!({}));
+    value["title"] = json!(T::SCHEMA_NAME);
+    value
 }
 
-fn pt(x: f64, y: f64, z: f64) -> Value {
-    json!({"x": finite(x), "y": finite(y), "z": finite(z)})
-}
+impl<T: JsonMessage> Encode for Json<T> {
+    type Error = serde_json::Error;
 
-fn pose_at(x: f64, y: f64, z: f64) -> Value {
-    json!({"position": pt(x, y, z), "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}})
-}
-
-fn sphere(x: f64, y: f64, diameter: f64, color: Value) -> Value {
-    json!({"pose": pose_at(x, y, 0.0), "size": {"x": diameter, "y": diameter, "z": diameter}, "color": color})
-}
-
-fn line(kind: u32, points: Vec<Value>, thickness: f64, color: Value) -> Value {
-    json!({
-        "type": kind,
-        "pose": pose_at(0.0, 0.0, 0.0),
-        "thickness": thickness,
-        "scale_invariant": false,
-        "points": points,
-        "color": color,
-        "colors": [],
-        "indices": [],
-    })
-}
-
-/// The arm at step `k` of `trace`: links as a line strip, joints, the true and predicted
-/// end effector and the target as spheres, the target's circle and the end effector's trail
-/// as lines, and a label.
-fn scene_update(trace: &ControlTrace, k: usize, ns: u64, frame: &str, color: [f64; 3]) -> Value {
-    let q = trace.joint_angles_rad[k];
-    let l = trace.link_lengths[k];
-    let elbow = [l.l1_m * q[0].cos(), l.l1_m * q[0].sin()];
-    let x = trace.end_effector_true_m[k];
-    let p = trace.end_effector_pred_m[k];
-    let g = trace.target_m[k];
-    let r = trace.start.radius_m;
-    let circle: Vec<Value> = (0..72)
-        .map(|j| {
-            let a = j as f64 * std::f64::consts::TAU / 72.0;
-            pt(r * a.cos(), r * a.sin(), 0.0)
-        })
-        .collect();
-    let trail: Vec<Value> = trace.end_effector_true_m[..=k]
-        .iter()
-        .map(|e| pt(e[0], e[1], 0.0))
-        .collect();
-    let mut lines = vec![
-        line(
-            0,
-            vec![
-                pt(0.0, 0.0, 0.0),
-                pt(elbow[0], elbow[1], 0.0),
-                pt(x[0], x[1], 0.0),
-            ],
-            0.06,
-            rgba(color, 1.0),
-        ),
-        line(1, circle, 0.01, rgba([0.6, 0.6, 0.6], 0.8)),
-    ];
-    if trail.len() >= 2 {
-        lines.push(line(0, trail, 0.015, rgba(color, 0.5)));
+    fn get_schema() -> Option<Schema> {
+        Some(Schema::new(
+            T::SCHEMA_NAME,
+            "jsonschema",
+            json_schema::<T>().to_string().into_bytes(),
+        ))
     }
-    let spheres = vec![
-        sphere(0.0, 0.0, 0.16, rgba([0.2, 0.2, 0.2], 1.0)),
-        sphere(elbow[0], elbow[1], 0.12, rgba([0.3, 0.3, 0.3], 1.0)),
-        sphere(x[0], x[1], 0.12, rgba(color, 1.0)),
-        sphere(p[0], p[1], 0.10, rgba([1.0, 0.85, 0.0], 0.6)),
-        sphere(g[0], g[1], 0.16, rgba([0.9, 0.1, 0.1], 0.9)),
-    ];
-    let label = format!("{}  k={k}  error {:.3} m", trace.method, trace.error_m[k]);
-    json!({
-        "deletions": [],
-        "entities": [{
-            "timestamp": stamp(ns),
-            "frame_id": frame,
-            "id": "arm",
-            "lifetime": {"sec": 0, "nsec": 0},
-            "frame_locked": true,
-            "metadata": [{"key": "method", "value": trace.method}],
-            "arrows": [],
-            "cubes": [],
-            "spheres": spheres,
-            "cylinders": [],
-            "lines": lines,
-            "triangles": [],
-            "texts": [{
-                "pose": pose_at(0.0, 2.8, 0.0),
-                "billboard": true,
-                "font_size": 16.0,
-                "scale_invariant": true,
-                "color": rgba(color, 1.0),
-                "text": label,
-            }],
-            "models": [],
-        }],
-    })
+
+    fn get_message_encoding() -> String {
+        "json".to_string()
+    }
+
+    fn encode(&self, buf: &mut impl foxglove::bytes::BufMut) -> Result<(), Self::Error> {
+        serde_json::to_writer(foxglove::bytes::BufMut::writer(buf), &self.0)
+    }
+}
+
+/// A Foxglove WebSocket server on [`LIVE_HOST`] that a command's logs also send their
+/// channels to (`--live`). Clones share the server.
+#[cfg(feature = "live")]
+#[derive(Debug, Clone)]
+pub struct LiveServer {
+    inner: Arc<LiveInner>,
+}
+
+#[cfg(feature = "live")]
+#[derive(Debug)]
+struct LiveInner {
+    ctx: Arc<Context>,
+    handle: Mutex<Option<foxglove::WebSocketServerHandle>>,
+    port: u16,
+    /// Foxglove's app URL that opens this server.
+    app_url: String,
+}
+
+#[cfg(feature = "live")]
+impl LiveServer {
+    /// Start the server if `args` ask for it, and print its URL to stderr (also with
+    /// `--quiet`: it is what `--live` is for). Start it before the work, so a viewer can
+    /// connect while the command computes.
+    pub fn start(args: &LiveArgs) -> Result<Option<Self>> {
+        if !args.live {
+            return Ok(None);
+        }
+        let ctx = Context::new();
+        let handle = ctx
+            .websocket_server()
+            .name(format!("smcd {}", version()))
+            .bind(LIVE_HOST, args.live_port)
+            .start_blocking()
+            .with_context(|| {
+                format!("starting the live server on {LIVE_HOST}:{}", args.live_port)
+            })?;
+        let live = LiveServer {
+            inner: Arc::new(LiveInner {
+                ctx,
+                port: handle.port(),
+                app_url: handle.app_url().to_string(),
+                handle: Mutex::new(Some(handle)),
+            }),
+        };
+        eprintln!(
+            "live: Foxglove WebSocket server at {} (in Foxglove: Open connection → Foxglove WebSocket, or {})",
+            live.url(),
+            live.inner.app_url
+        );
+        Ok(Some(live))
+    }
+
+    /// The WebSocket URL, `ws://127.0.0.1:<port>`.
+    pub fn url(&self) -> String {
+        format!("ws://{LIVE_HOST}:{}", self.inner.port)
+    }
+
+    /// The context whose channels the server sends.
+    fn context(&self) -> Arc<Context> {
+        self.inner.ctx.clone()
+    }
+
+    /// Stop the server and wait until it has (later calls do nothing).
+    pub fn stop(&self) {
+        let handle = self
+            .inner
+            .handle
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .take();
+        if let Some(h) = handle {
+            h.stop().wait_blocking();
+        }
+    }
+}
+
+/// The live server of a build without the `live` feature: there is none (the type has no
+/// values), and asking for one is an error that says how to build it.
+#[cfg(not(feature = "live"))]
+#[derive(Debug, Clone)]
+pub enum LiveServer {}
+
+#[cfg(not(feature = "live"))]
+impl LiveServer {
+    /// `None`, or an error if `args` ask for the server.
+    pub fn start(args: &LiveArgs) -> Result<Option<Self>> {
+        if args.live {
+            bail!(
+                "--live needs smcd built with the `live` feature (cargo build --release -p smcd-cli --features live)"
+            );
+        }
+        Ok(None)
+    }
+
+    fn context(&self) -> Arc<Context> {
+        match *self {}
+    }
+
+    /// Nothing to stop.
+    pub fn stop(&self) {
+        match *self {}
+    }
+}
+
+/// The first I/O error of a writer, kept for [`McapLog::finish`]: the SDK's sinks report a
+/// failed write only as a log warning.
+#[derive(Debug, Default, Clone)]
+struct IoLatch(Arc<Mutex<Option<String>>>);
+
+impl IoLatch {
+    fn record<T>(&self, r: io::Result<T>) -> io::Result<T> {
+        if let Err(e) = &r {
+            self.0
+                .lock()
+                .unwrap_or_else(PoisonError::into_inner)
+                .get_or_insert_with(|| e.to_string());
+        }
+        r
+    }
+
+    fn first(&self) -> Option<String> {
+        self.0
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .clone()
+    }
+}
+
+/// A file writer that latches its first error.
+#[derive(Debug)]
+struct LatchedFile {
+    file: BufWriter<File>,
+    latch: IoLatch,
+}
+
+impl Write for LatchedFile {
+    fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
+        let r = self.file.write(buf);
+        self.latch.record(r)
+    }
+    fn flush(&mut self) -> io::Result<()> {
+        let r = self.file.flush();
+        self.latch.record(r)
+    }
+}
+
+impl Seek for LatchedFile {
+    fn seek(&mut self, pos: SeekFrom) -> io::Result<u64> {
+        let r = self.file.seek(pos);
+        self.latch.record(r)
+    }
+}
+
+/// The MCAP file of a log.
+#[derive(Debug)]
+struct FileSink {
+    handle: McapWriterHandle<LatchedFile>,
+    latch: IoLatch,
+    path: PathBuf,
+}
+
+/// A log being written: an MCAP file, a live server, or both. Channels are made with
+/// [`McapLog::channel`]; messages go to every sink of the log. Writing from several
+/// threads is safe (each channel keeps its own sequence numbers).
+#[derive(Debug)]
+pub struct McapLog {
+    ctx: Arc<Context>,
+    file: Option<FileSink>,
+    live: Option<LiveServer>,
+    /// Wall-clock origin of the live pace: (when, the log time it stood for).
+    pace: Mutex<Option<(Instant, u64)>>,
+}
+
+impl McapLog {
+    /// A log to `path` (created or truncated) and/or to `live`; the metadata record holds
+    /// the configuration, seed and version (and the control task's time step and target
+    /// speed if it has one).
+    pub fn create(
+        path: Option<&Path>,
+        config: &impl ConfigRecord,
+        live: Option<&LiveServer>,
+    ) -> Result<Self> {
+        if path.is_none() && live.is_none() {
+            bail!("a log needs a file or a live server");
+        }
+        let ctx = live.map_or_else(Context::new, LiveServer::context);
+        let file = match path {
+            Some(path) => Some(Self::open(&ctx, path, config)?),
+            None => None,
+        };
+        Ok(McapLog {
+            ctx,
+            file,
+            live: live.cloned(),
+            pace: Mutex::new(None),
+        })
+    }
+
+    fn open(ctx: &Arc<Context>, path: &Path, config: &impl ConfigRecord) -> Result<FileSink> {
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        }
+        let file = File::create(path).with_context(|| format!("creating {}", path.display()))?;
+        let latch = IoLatch::default();
+        let options = McapWriteOptions::new()
+            .compression(Some(McapCompression::Zstd))
+            .profile("");
+        let handle = ctx
+            .mcap_writer_with_options(options)
+            .create(LatchedFile {
+                file: BufWriter::new(file),
+                latch: latch.clone(),
+            })
+            .with_context(|| format!("starting MCAP {}", path.display()))?;
+        // Numbers are written as JSON writes them.
+        let mut metadata = std::collections::BTreeMap::new();
+        metadata.insert("version".to_string(), version().to_string());
+        metadata.insert("command".to_string(), command_line());
+        metadata.insert(
+            "config".to_string(),
+            serde_json::to_value(config)?.to_string(),
+        );
+        metadata.insert("seed".to_string(), json!(config.seed()).to_string());
+        if let Some((dt_s, speed)) = config.control_task() {
+            metadata.insert("dt_s".to_string(), json!(dt_s).to_string());
+            metadata.insert("target_speed_rad_s".to_string(), json!(speed).to_string());
+        }
+        handle
+            .write_metadata(METADATA_NAME, metadata)
+            .with_context(|| format!("writing the metadata of {}", path.display()))?;
+        Ok(FileSink {
+            handle,
+            latch,
+            path: path.to_path_buf(),
+        })
+    }
+
+    /// The channel of `topic` for messages of type `T` (the same channel for the same topic
+    /// and type), with the method label in its metadata if given.
+    pub fn channel<T: Encode>(&self, topic: &str, method: Option<&str>) -> Channel<T> {
+        let mut builder = self.ctx.channel_builder(topic);
+        if let Some(m) = method {
+            builder = builder.add_metadata("method", m);
+        }
+        builder.build::<T>()
+    }
+
+    /// Called before the messages of log time `log_time_ns`: with a live server, waits
+    /// until that much wall time has passed since the first call (minus the first call's
+    /// log time), so a viewer sees the steps at the pace of simulated time. Without one it
+    /// returns at once.
+    pub fn advance_to(&self, log_time_ns: u64) {
+        if self.live.is_none() {
+            return;
+        }
+        let wait = {
+            let mut pace = self.pace.lock().unwrap_or_else(PoisonError::into_inner);
+            let (origin, origin_ns) = *pace.get_or_insert((Instant::now(), log_time_ns));
+            let due = origin + Duration::from_nanos(log_time_ns.saturating_sub(origin_ns));
+            due.saturating_duration_since(Instant::now())
+        };
+        if !wait.is_zero() {
+            std::thread::sleep(wait);
+        }
+    }
+
+    /// Write the summary section and close the file (the live server keeps running for
+    /// the rest of the command).
+    pub fn finish(self) -> Result<()> {
+        let Some(FileSink {
+            handle,
+            latch,
+            path,
+        }) = self.file
+        else {
+            return Ok(());
+        };
+        let failed = |e: String| anyhow!("writing MCAP {}: {e}", path.display());
+        let writer = handle.close().map_err(|e| match latch.first() {
+            Some(io) => failed(io),
+            None => failed(e.to_string()),
+        })?;
+        writer
+            .file
+            .into_inner()
+            .map_err(|e| failed(e.to_string()))?;
+        if let Some(io) = latch.first() {
+            return Err(failed(io));
+        }
+        Ok(())
+    }
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
+    use std::collections::BTreeMap;
+
+    use serde_json::Value;
+
     use super::*;
 
-    /// The constraints of Foxglove's JSON Schema reader for JSON channels: an object with
-    /// `properties`; every field has a single `type` (no `$ref`, no `null`) or is an enum
-    /// (`oneOf` of numeric `const`s); arrays say their item type; nested objects recurse.
-    fn check_object(schema: &Value, path: &str) {
+    /// Foxglove's JSON Schema reader for JSON channels: an object with `properties`; every
+    /// field has a single `type` (no `$ref`, no `null`); arrays say their item type;
+    /// nested objects recurse.
+    pub(crate) fn check_foxglove_readable(schema: &Value, path: &str) {
         assert_eq!(schema["type"], "object", "{path}: not an object");
         let props = schema["properties"]
             .as_object()
             .unwrap_or_else(|| panic!("{path}: no properties"));
         for (name, field) in props {
             let p = format!("{path}.{name}");
-            if let Some(alts) = field["oneOf"].as_array() {
-                assert!(
-                    alts.iter().all(|a| a["const"].is_u64()),
-                    "{p}: oneOf without numeric consts"
-                );
-                continue;
-            }
+            assert!(field.get("$ref").is_none(), "{p}: $ref");
             match field["type"].as_str() {
                 Some("boolean" | "string" | "number" | "integer") => {}
-                Some("object") => check_object(field, &p),
+                Some("object") => check_foxglove_readable(field, &p),
                 Some("array") => match field["items"]["type"].as_str() {
                     Some("boolean" | "string" | "number" | "integer") => {}
-                    Some("object") => check_object(&field["items"], &p),
+                    Some("object") => check_foxglove_readable(&field["items"], &p),
                     other => panic!("{p}: array items of type {other:?}"),
                 },
                 other => panic!("{p}: type {other:?}"),
@@ -530,13 +442,61 @@ mod tests {
         }
     }
 
-    #[test]
-    fn schemas_are_readable_by_foxglove() {
-        for (name, text) in SCHEMAS {
-            let v: Value = serde_json::from_str(text).unwrap_or_else(|e| panic!("{name}: {e}"));
-            assert_eq!(v["title"], *name);
-            check_object(&v, name);
+    /// A configuration record for tests.
+    #[derive(Debug, Serialize)]
+    pub(crate) struct TestConfig {
+        pub seed: u64,
+    }
+
+    impl ConfigRecord for TestConfig {
+        fn seed(&self) -> u64 {
+            self.seed
         }
+        fn control_task(&self) -> Option<(f64, f64)> {
+            None
+        }
+    }
+
+    /// The messages of an MCAP file by topic: (log time, payload), and each channel's
+    /// (schema name, schema encoding, message encoding).
+    pub(crate) type Topics = BTreeMap<String, Vec<(u64, Vec<u8>)>>;
+
+    /// Read every message of `bytes`.
+    pub(crate) fn read_topics(bytes: &[u8]) -> (Topics, BTreeMap<String, [String; 3]>) {
+        let mut topics = Topics::new();
+        let mut kinds = BTreeMap::new();
+        for msg in mcap::MessageStream::new(bytes).unwrap() {
+            let msg = msg.unwrap();
+            let schema = msg.channel.schema.as_ref().expect("a schema");
+            kinds.insert(
+                msg.channel.topic.clone(),
+                [
+                    schema.name.clone(),
+                    schema.encoding.clone(),
+                    msg.channel.message_encoding.clone(),
+                ],
+            );
+            topics
+                .entry(msg.channel.topic.clone())
+                .or_default()
+                .push((msg.log_time, msg.data.to_vec()));
+        }
+        (topics, kinds)
+    }
+
+    /// A test message.
+    #[derive(Debug, Serialize, JsonSchema)]
+    struct Probe {
+        /// A value.
+        value_m: f64,
+        /// Some values.
+        values: [f64; 2],
+        /// A label.
+        label: String,
+    }
+
+    impl JsonMessage for Probe {
+        const SCHEMA_NAME: &'static str = "smcd.Probe";
     }
 
     #[test]
@@ -547,8 +507,85 @@ mod tests {
     }
 
     #[test]
-    fn stamps_split_seconds() {
+    fn timestamps_split_seconds() {
         assert_eq!(nanos(0.05 * 3.0), 150_000_000);
-        assert_eq!(stamp(1_500_000_001), json!({"sec": 1, "nsec": 500_000_001}));
+        let t = timestamp(1_500_000_001);
+        assert_eq!((t.sec(), t.nsec()), (1, 500_000_001));
+    }
+
+    /// A custom message goes through the SDK's MCAP sink as JSON under its schema name,
+    /// at the log time given; the metadata record carries version, seed and config.
+    #[test]
+    fn json_messages_and_metadata_read_back() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("probe.mcap");
+        let log = McapLog::create(Some(&path), &TestConfig { seed: 42 }, None).unwrap();
+        let ch = log.channel::<Json<Probe>>("/probe", Some("M+SMCD"));
+        for k in 0..3 {
+            ch.log_with_time(
+                &Json(Probe {
+                    value_m: k as f64 * 0.5,
+                    values: [1.0, -2.0],
+                    label: format!("k{k}"),
+                }),
+                nanos(k as f64 * 0.05),
+            );
+        }
+        log.finish().unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        let (topics, kinds) = read_topics(&bytes);
+        assert_eq!(
+            kinds["/probe"],
+            ["smcd.Probe", "jsonschema", "json"].map(String::from)
+        );
+        let msgs = &topics["/probe"];
+        assert_eq!(
+            msgs.iter().map(|m| m.0).collect::<Vec<_>>(),
+            [0, 50_000_000, 100_000_000]
+        );
+        let v: Value = serde_json::from_slice(&msgs[2].1).unwrap();
+        assert_eq!(
+            v,
+            json!({"value_m": 1.0, "values": [1.0, -2.0], "label": "k2"})
+        );
+        let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+        let ch = summary.channels.values().next().unwrap();
+        assert_eq!(ch.metadata["method"], "M+SMCD");
+        let schema: Value = serde_json::from_slice(&ch.schema.as_ref().unwrap().data).unwrap();
+        assert_eq!(schema["title"], "smcd.Probe");
+        assert_eq!(schema["properties"]["value_m"]["description"], "A value.");
+        check_foxglove_readable(&schema, "smcd.Probe");
+        assert!(
+            summary
+                .chunk_indexes
+                .iter()
+                .all(|c| c.compression == "zstd")
+        );
+        let meta = mcap::read::metadata(&bytes, &summary.metadata_indexes[0]).unwrap();
+        assert_eq!(meta.name, METADATA_NAME);
+        assert_eq!(meta.metadata["seed"], "42");
+        assert_eq!(meta.metadata["version"], version());
+        assert_eq!(meta.metadata["config"], r#"{"seed":42}"#);
+        assert!(!meta.metadata.contains_key("dt_s"));
+    }
+
+    /// A second run into the same path replaces the file (the SDK's own helper refuses
+    /// an existing file).
+    #[test]
+    fn an_existing_file_is_replaced() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("again.mcap");
+        for _ in 0..2 {
+            let log = McapLog::create(Some(&path), &TestConfig { seed: 1 }, None).unwrap();
+            log.finish().unwrap();
+        }
+        let bytes = std::fs::read(&path).unwrap();
+        assert!(mcap::Summary::read(&bytes).unwrap().is_some());
+    }
+
+    #[test]
+    fn a_log_needs_a_sink() {
+        let err = McapLog::create(None, &TestConfig { seed: 1 }, None).unwrap_err();
+        assert_eq!(err.to_string(), "a log needs a file or a live server");
     }
 }

@@ -218,7 +218,7 @@ pub fn train_model(
         if p.done == p.per_epoch {
             bar.set_position(p.epoch as u64 + 1);
         }
-        if p.done % 16 == 0 || p.done == p.per_epoch {
+        if p.done.is_multiple_of(16) || p.done == p.per_epoch {
             bar.set_message(format!("loss {:.4}", p.loss));
         }
     };

@@ -91,3 +91,24 @@ fn plot_of_nothing() {
         "does not exist",
     );
 }
+
+/// A build without the `live` feature refuses `--live` before any work, saying how to get it.
+#[cfg(not(feature = "live"))]
+#[test]
+fn live_without_the_feature() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let code = one_line_error(
+        &[
+            "run",
+            "--tiny",
+            "--live",
+            "--quiet",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        "--live needs smcd built with the `live` feature (cargo build --release -p smcd-cli --features live)",
+    );
+    assert_eq!(code, 1);
+    assert!(!out.join("model-multitask.safetensors").exists());
+}

@@ -3,13 +3,15 @@
 //!
 //! With `--log`, repetition 0 of every method is recorded as the experiment runs it (arm,
 //! target, end effector; SMCD: ESS, log evidence, MMSE mask; Oracle+PF: the link-length
-//! estimate) and written to MCAP with a 3D scene.
+//! estimate) and written to MCAP with a 3D scene; with `--live` the same channels go to a
+//! Foxglove WebSocket server.
 
 use anyhow::Result;
 use smcd_sim::experiments::ControlExperimentConfig;
 
+use crate::arm_log;
 use crate::cli::ControlArgs;
-use crate::mcap_log::McapLog;
+use crate::mcap_log::{LiveServer, McapLog};
 use crate::progress::{Reporter, with_threads};
 use crate::setup::{ControlSetup, LoadedModels, adaptation_config, oracle_pf_config};
 use crate::tables;
@@ -28,14 +30,21 @@ pub fn run(args: &ControlArgs) -> Result<()> {
         adaptation: adaptation_config(&args.filter, &args.gd, seed),
         oracle_pf: oracle_pf_config(args.pf_particles, args.pf_walk_std, seed),
     };
+    let live = LiveServer::start(&args.live)?;
+    let record = args.log.is_some() || live.is_some();
     let (out, rec) = with_threads(args.common.threads, || {
-        setup.run(&models, args.log.is_some(), &reporter)
+        setup.run(&models, record, &reporter)
     })?;
-    if let (Some(path), Some(rec)) = (&args.log, &rec) {
-        let mut log = McapLog::create(path, &out.config)?;
-        log.control(&out, rec)?;
+    if let Some(rec) = &rec {
+        let log = McapLog::create(args.log.as_deref(), &out.config, live.as_ref())?;
+        arm_log::control(&log, &out, rec);
         log.finish()?;
-        reporter.note(format!("wrote {}", path.display()));
+        if let Some(path) = &args.log {
+            reporter.note(format!("wrote {}", path.display()));
+        }
+    }
+    if let Some(live) = live {
+        live.stop();
     }
     if args.json {
         println!("{}", serde_json::to_string(&out)?);

@@ -4,8 +4,9 @@
 use anyhow::Result;
 use smcd_sim::experiments::LookaheadConfig;
 
+use crate::arm_log;
 use crate::cli::PredictArgs;
-use crate::mcap_log::McapLog;
+use crate::mcap_log::{LiveServer, McapLog};
 use crate::progress::{Reporter, with_threads};
 use crate::setup::{LoadedModels, PredictSetup, adaptation_config};
 use crate::tables;
@@ -25,12 +26,18 @@ pub fn run(args: &PredictArgs) -> Result<()> {
         },
         adaptation: adaptation_config(&args.filter, &args.gd, seed),
     };
+    let live = LiveServer::start(&args.live)?;
     let out = with_threads(args.common.threads, || setup.run(&models, &reporter))?;
-    if let Some(path) = &args.log {
-        let mut log = McapLog::create(path, &out.config)?;
-        log.lookahead(&out)?;
+    if args.log.is_some() || live.is_some() {
+        let log = McapLog::create(args.log.as_deref(), &out.config, live.as_ref())?;
+        arm_log::lookahead(&log, &out);
         log.finish()?;
-        reporter.note(format!("wrote {}", path.display()));
+        if let Some(path) = &args.log {
+            reporter.note(format!("wrote {}", path.display()));
+        }
+    }
+    if let Some(live) = live {
+        live.stop();
     }
     if args.json {
         println!("{}", serde_json::to_string(&out)?);

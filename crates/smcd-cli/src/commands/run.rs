@@ -21,9 +21,10 @@ use smcd_sim::experiments::{ControlExperimentConfig, LookaheadConfig};
 use smcd_sim::methods::{Models, Training};
 use smcd_sim::two_link::babbling_dataset;
 
+use crate::arm_log;
 use crate::cli::{FilterArgs, GdArgs, ImageFormat, RunArgs, Task, TrainOptions};
 use crate::figures;
-use crate::mcap_log::McapLog;
+use crate::mcap_log::{LiveServer, McapLog};
 use crate::models::{self, Cached, TrainSpec, TrainSummary};
 use crate::progress::{Reporter, with_threads};
 use crate::results::{ConfigRecord, ControlRecord, PredictRecord, version, write_json};
@@ -308,6 +309,9 @@ pub fn run(args: &RunArgs) -> Result<()> {
         out.display()
     ));
 
+    // Started before the work, so a viewer can connect while the models train.
+    let live = LiveServer::start(&args.live)?;
+
     let mut timings = Timings::default();
     let t = Instant::now();
     let (models, infos) = with_threads(args.common.threads, || {
@@ -343,10 +347,13 @@ pub fn run(args: &RunArgs) -> Result<()> {
         control: cout.config.clone(),
     };
     let mcap_path = out.join("run.mcap");
-    let mut log = McapLog::create(&mcap_path, &record)?;
-    log.lookahead(&pout)?;
-    log.control(&cout, &rec)?;
+    let log = McapLog::create(Some(&mcap_path), &record, live.as_ref())?;
+    arm_log::lookahead(&log, &pout);
+    arm_log::control(&log, &cout, &rec);
     log.finish()?;
+    if let Some(live) = live {
+        live.stop();
+    }
     let formats = [ImageFormat::Svg, ImageFormat::Png];
     let mut files = vec![predict_json, control_json, mcap_path];
     files.extend(figures::save_lookahead(

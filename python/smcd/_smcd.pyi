@@ -21,12 +21,17 @@ __all__ = [
     "SmcdFilter",
     "StepReport",
     "TrainReport",
+    "Vrnn",
+    "VrnnAdapter",
+    "VrnnTrainReport",
     "WeightsFileError",
     "__version__",
     "evaluate_mse",
+    "evaluate_vrnn",
     "init_mlp",
     "train_multitask",
     "train_reptile",
+    "train_vrnn",
 ]
 
 _ArrayLike = npt.ArrayLike
@@ -86,6 +91,15 @@ class MaskedMlp:
         activation: _Activation | None = None,
     ) -> MaskedMlp: ...
     def forward(self, x: _ArrayLike, mask: _ArrayLike | None = None) -> _F32: ...
+    @property
+    def standardization(self) -> dict[str, _F32] | None: ...
+    def with_standardization(
+        self,
+        in_mean: _ArrayLike | None = None,
+        in_std: _ArrayLike | None = None,
+        out_mean: _ArrayLike | None = None,
+        out_std: _ArrayLike | None = None,
+    ) -> MaskedMlp: ...
     def jacobian(self, x: _ArrayLike, mask: _ArrayLike | None = None) -> _F32: ...
     @property
     def mask_dim(self) -> int: ...
@@ -278,6 +292,126 @@ def train_reptile(
 
 def evaluate_mse(model: MaskedMlp, x: _ArrayLike, y: _ArrayLike) -> float: ...
 
+# The latent-variable baseline LV+N.
+
+@final
+class Vrnn:
+    """A variational recurrent network of ``y`` given ``x`` (GRU state, latent, prior,
+    encoder, decoder); safetensors format ``smcd-vrnn/1``."""
+
+    __hash__: ClassVar[None]  # type: ignore[assignment]
+    def __new__(
+        cls,
+        *,
+        n_in: int = 2,
+        n_out: int = 2,
+        latent_dim: int = 8,
+        state_dim: int = 64,
+        feature_dim: int = 32,
+        hidden_width: int = 64,
+        hidden_layers: int = 2,
+        activation: _Activation = "relu",
+        seed: int = 0,
+    ) -> Vrnn: ...
+    @staticmethod
+    def load(path: str | os.PathLike[str]) -> Vrnn: ...
+    def save(self, path: str | os.PathLike[str]) -> None: ...
+    def to_bytes(self) -> bytes: ...
+    @staticmethod
+    def from_bytes(data: bytes) -> Vrnn: ...
+    @property
+    def n_in(self) -> int: ...
+    @property
+    def n_out(self) -> int: ...
+    @property
+    def latent_dim(self) -> int: ...
+    @property
+    def state_dim(self) -> int: ...
+    @property
+    def feature_dim(self) -> int: ...
+    @property
+    def hidden_width(self) -> int: ...
+    @property
+    def hidden_layers(self) -> int: ...
+    @property
+    def activation(self) -> str: ...
+    @property
+    def n_params(self) -> int: ...
+    @property
+    def sigma_y(self) -> _F32: ...
+    @property
+    def tensors(self) -> dict[str, _F32]: ...
+    def __eq__(self, value: object, /) -> bool: ...
+    def __reduce__(self) -> tuple[Any, ...]: ...
+
+@final
+class VrnnTrainReport:
+    """What a VRNN training run did, per step of a window, averaged over every epoch."""
+
+    @property
+    def epoch_losses(self) -> list[float]: ...
+    @property
+    def epoch_kl(self) -> list[float]: ...
+    @property
+    def epoch_mse(self) -> list[float]: ...
+    @property
+    def samples_per_s(self) -> float: ...
+    @property
+    def epoch_seconds(self) -> list[float]: ...
+
+def train_vrnn(
+    model: Vrnn,
+    x: _ArrayLike,
+    y: _ArrayLike,
+    *,
+    task_offsets: Sequence[int] | _ArrayLike | None = None,
+    epochs: int = 200,
+    batch_size: int = 64,
+    lr: float = 1e-3,
+    seq_len: int = 2,
+    seed: int = 0,
+    progress: _Progress | None = None,
+) -> tuple[Vrnn, VrnnTrainReport]:
+    """Train a copy of ``model`` on the ELBO; returns ``(trained, report)``."""
+
+class _VrnnEvaluation(TypedDict):
+    neg_elbo: float
+    kl: float
+    recon_mse: float
+    windows: int
+
+def evaluate_vrnn(
+    model: Vrnn,
+    x: _ArrayLike,
+    y: _ArrayLike,
+    *,
+    task_offsets: Sequence[int] | _ArrayLike | None = None,
+    seq_len: int = 2,
+) -> _VrnnEvaluation: ...
+
+# "posterior", "prior" or "recent:N" (N >= 1).
+_LatentEstimate = str
+
+@final
+class VrnnAdapter:
+    """LV+N: a trained :class:`Vrnn` with its latent and state inferred from the observations."""
+
+    def __new__(cls, model: Vrnn, *, estimate: _LatentEstimate = "posterior") -> VrnnAdapter: ...
+    def observe(self, x: _ArrayLike, z: _ArrayLike) -> None: ...
+    def predict(self, x: _ArrayLike) -> _F32: ...
+    def jacobian(self, x: _ArrayLike) -> _F32: ...
+    def reset(self) -> None: ...
+    @property
+    def model(self) -> Vrnn: ...
+    @property
+    def estimate(self) -> str: ...
+    @property
+    def latent(self) -> _F32: ...
+    @property
+    def state(self) -> _F32: ...
+    @property
+    def observations(self) -> int: ...
+
 # The two-link arm (re-exported by ``smcd.two_link`` under the names without ``_two_link_``).
 
 class _Trajectory(TypedDict):
@@ -302,6 +436,7 @@ _Resampling = Literal["systematic", "stratified", "multinomial", "residual"]
 
 _two_link_lookahead_methods: tuple[str, ...]
 _two_link_control_methods: tuple[str, ...]
+_two_link_latent_variable_method: str
 
 def _two_link_end_effector(q: _ArrayLike, l1: float = 1.0, l2: float = 1.0) -> _F64: ...
 def _two_link_jacobian(q: _ArrayLike, l1: float = 1.0, l2: float = 1.0) -> _F64: ...
@@ -321,6 +456,8 @@ def _two_link_lookahead_grid(
     multitask: MaskedMlp,
     reptile: MaskedMlp,
     *,
+    lv: Vrnn | None = None,
+    lv_estimate: _LatentEstimate = "posterior",
     n_tasks: int = 100,
     burn_in: Sequence[int] = ...,
     lookahead: Sequence[int] = ...,
@@ -346,6 +483,9 @@ def _two_link_control_experiment(
     repetitions: int = 1000,
     seed: int = 2,
     n_steps: int = 101,
+    dt_s: float = 0.05,
+    target_speed_rad_s: float = 0.5,
+    feedback: Literal["measured", "predicted"] = "measured",
     n_particles: int = 100,
     flip_prob: float = 0.01,
     sigma_obs: float | Sequence[float] = ...,
@@ -361,3 +501,131 @@ def _two_link_control_experiment(
     pf_walk_std: float = 0.02,
 ) -> dict[str, _ControlStats]:
     """Defaults: ``sigma_obs=0.05``."""
+
+# The quadruped and the planners (re-exported by ``smcd.ant``).
+_ANT_OBS_DIM: int
+_ANT_ACTION_DIM: int
+
+@final
+class _AntCore:
+    def __new__(cls, cripple_leg: int | str | None = None, seed: int = 0) -> _AntCore: ...
+    def reset(self, seed: int | None = None) -> _F32: ...
+    def step(self, action: _ArrayLike) -> tuple[_F32, float]: ...
+    @property
+    def cripple_leg(self) -> int | None: ...
+    def torso_com(self) -> list[float]: ...
+
+@final
+class Planner:
+    def __new__(
+        cls,
+        method: str,
+        horizon: int,
+        action_dim: int,
+        *,
+        low: float = ...,
+        high: float = 1.0,
+        seed: int = 0,
+    ) -> Planner: ...
+    def plan(
+        self,
+        model: MaskedMlp,
+        state: _ArrayLike,
+        reward_weights: _ArrayLike,
+        reward_offset: float = 0.0,
+        mask: _ArrayLike | None = None,
+    ) -> _F32: ...
+    def solution(self) -> _F32: ...
+    def reset(self) -> None: ...
+    @property
+    def method(self) -> str: ...
+
+# The drone landing task (wrapped by ``smcd.drone``). Settings and results are JSON text of
+# smcd-sim's serde types.
+_drone_state_names: tuple[str, ...]
+_drone_command_names: tuple[str, ...]
+
+@final
+class _DroneEnv:
+    def __new__(cls, env_config: str, scenario_config: str) -> _DroneEnv: ...
+    def reset_seeded(self, seed: int) -> tuple[_F32, str]: ...
+    def reset_to(self, scenario: str) -> tuple[_F32, str]: ...
+    def step(self, action: _ArrayLike) -> tuple[_F32, float, bool, bool, str]: ...
+    def pose(self) -> _F32: ...
+    def platform(self) -> str: ...
+    def config(self) -> str: ...
+
+@final
+class _DronePilot:
+    def __new__(cls, params: str, env_config: str, seed: int) -> _DronePilot: ...
+    @staticmethod
+    def of_trajectory(config: str, operator_id: int, split: str, index: int) -> _DronePilot: ...
+    def command(self, observation: _ArrayLike) -> _F32: ...
+    def command_for(self, env: _DroneEnv) -> _F32: ...
+    def params(self) -> str: ...
+
+def _drone_scenario(config: str, operator_id: int, split: str, index: int) -> str: ...
+def _drone_operators(config: str) -> str: ...
+def _drone_dataset(config: str) -> dict[str, Any]: ...
+def _drone_study_config(profile: str) -> str: ...
+def _drone_study(config: str) -> str: ...
+
+# Sweeps (re-exported by ``smcd.sweep``; the ``_sweep_*`` functions are its building blocks).
+
+@final
+class SweepSpec:
+    """A sweep: a protocol, the values of its swept parameters, a grid or sample, a seed."""
+
+    __hash__: ClassVar[None]  # type: ignore[assignment]
+    def __new__(
+        cls,
+        protocol: str,
+        axes: dict[str, Any] | None = None,
+        *,
+        sample: int | None = None,
+        sample_seed: int = 0,
+        seed: int = 0,
+    ) -> SweepSpec: ...
+    @staticmethod
+    def from_dict(spec: Any) -> SweepSpec: ...
+    @staticmethod
+    def from_json(text: str) -> SweepSpec: ...
+    def to_json(self) -> str: ...
+    def to_dict(self) -> dict[str, Any]: ...
+    @property
+    def protocol(self) -> str: ...
+    @property
+    def seed(self) -> int: ...
+    @property
+    def axes(self) -> dict[str, list[int | float | str]]: ...
+    @property
+    def n_cells(self) -> int: ...
+    def cells(self) -> list[dict[str, int | float | str]]: ...
+    def __reduce__(self) -> tuple[Any, ...]: ...
+    def __eq__(self, value: object, /) -> bool: ...
+
+class _SweepPlan(TypedDict):
+    pending: list[int]
+    models: list[str]
+    cached: list[bool]
+    cell_models: list[list[int]]
+    reused: int
+
+_sweep_protocols: tuple[str, ...]
+
+def _sweep_run(
+    spec: SweepSpec, out: str | os.PathLike[str] | None = None, threads: int | None = None
+) -> list[str]: ...
+def _sweep_plan(spec: SweepSpec, out: str | os.PathLike[str] | None = None) -> _SweepPlan: ...
+def _sweep_train_model(key: str, threads: int | None = None) -> bytes: ...
+def _sweep_cached_model(out: str | os.PathLike[str], key: str) -> bytes | None: ...
+def _sweep_save_model(out: str | os.PathLike[str], key: str, data: bytes) -> None: ...
+def _sweep_run_cell(
+    spec: SweepSpec, index: int, models: Sequence[bytes], threads: int | None = None
+) -> str: ...
+def _sweep_append_row(out: str | os.PathLike[str], row: str) -> None: ...
+def _sweep_collect(
+    spec: SweepSpec, rows: Sequence[str], out: str | os.PathLike[str] | None = None
+) -> list[str]: ...
+def _sweep_parameters(protocol: str) -> list[dict[str, Any]]: ...
+def _sweep_metrics(protocol: str) -> list[dict[str, Any]]: ...

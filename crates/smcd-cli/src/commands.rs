@@ -1,10 +1,14 @@
 //! One module per subcommand; [`dispatch`] runs the one the command line names.
 
+mod ant;
 mod bench;
 mod control;
+mod drone;
+mod interpret;
 mod plot;
 mod predict;
 mod run;
+mod sweep;
 mod train;
 
 use anyhow::Result;
@@ -20,5 +24,9 @@ pub fn dispatch(command: Command) -> Result<()> {
         Command::Control(args) => control::run(&args),
         Command::Plot(args) => plot::run(&args),
         Command::Bench(args) => bench::run(&args),
+        Command::Ant(args) => ant::run(&args),
+        Command::Drone(args) => drone::run(&args),
+        Command::Interpret(args) => interpret::run(&args),
+        Command::Sweep(args) => sweep::run(&args),
     }
 }

@@ -1,4 +1,4 @@
-//! MCAP logs (DESIGN §7) through the Foxglove SDK (`foxglove` crate): one log is a
+//! MCAP logs through the Foxglove SDK (`foxglove` crate): one log is a
 //! [`foxglove::Context`] whose channels go to an MCAP file and, with `--live`, to a
 //! Foxglove WebSocket server on 127.0.0.1 ([`LiveServer`]), so the same channels can be
 //! watched while a command runs.

@@ -15,13 +15,18 @@
 //! after its run, or streams with [`EpisodeWriter`] while it runs.
 
 use anyhow::{Result, ensure};
+use foxglove::Channel;
+use schemars::JsonSchema;
+use serde::Serialize;
 use smcd_sim::drone::{
-    COMMAND_DIM, COMMAND_NAMES, EnvConfig, Flight, Phase, Platform, TrajectoryView,
+    COMMAND_DIM, COMMAND_NAMES, Command, DroneDataset, EnvConfig, Flight, Phase, Platform,
+    SkillClass, Split, Strategy, TrajectoryInfo, TrajectoryView,
 };
 
-use crate::mcap_log::McapLog;
+use crate::mcap_log::{Json, JsonMessage, McapLog, finite, nanos};
 use crate::scene_log::{
-    Body, Episode, EpisodeFrames, EpisodeWriter, Part, Pose, Shape, StepFrame, write_episodes,
+    Body, Episode, EpisodeFrames, EpisodeWriter, Part, Pose, Shape, StepFrame, palette,
+    side_by_side, write_episodes,
 };
 
 /// Topic prefix of the drone's landings.
@@ -56,26 +61,60 @@ fn ground(centre_xy_m: [f64; 2], half_side_m: [f64; 2]) -> Part {
     }
 }
 
+/// What a logged landing is: the labels of its trajectory in the drone's dataset.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LandingLabels {
+    /// Index of the trajectory in the dataset.
+    pub trajectory: usize,
+    /// The pilot's id in the operator population.
+    pub operator_id: usize,
+    /// The trajectory's split.
+    pub split: Split,
+    /// The pilot's landing strategy.
+    pub strategy: Strategy,
+    /// The pilot's skill class.
+    pub skill_class: SkillClass,
+    /// Whether the landing ended on the platform's top face.
+    pub success: bool,
+}
+
+impl LandingLabels {
+    /// The labels of trajectory `trajectory`, whose info is `info`.
+    pub fn of(trajectory: usize, info: &TrajectoryInfo) -> Self {
+        LandingLabels {
+            trajectory,
+            operator_id: info.operator_id,
+            split: info.split,
+            strategy: info.strategy,
+            skill_class: info.skill_class,
+            success: info.success,
+        }
+    }
+}
+
 /// One recorded landing, as the drone's datasets and [`smcd_sim::drone::fly`] hold it.
 #[derive(Debug, Clone, Copy)]
 pub struct DroneLanding<'a> {
     /// The environment it was flown in (airframe, control step).
     pub env: &'a EnvConfig,
+    /// Its labels.
+    pub labels: LandingLabels,
     /// The platform.
     pub platform: Platform,
     /// Drone poses, `len × 7` (`[x, y, z, qx, qy, qz, qw]` per step).
     pub poses: &'a [f32],
-    /// Commands, `len × COMMAND_DIM`.
+    /// Commands, `len × COMMAND_DIM` ([`COMMAND_NAMES`] order).
     pub commands: &'a [f32],
     /// Phase per step.
     pub phase: &'a [Phase],
 }
 
 impl<'a> DroneLanding<'a> {
-    /// A trajectory of a dataset.
-    pub fn from_view(env: &'a EnvConfig, view: &TrajectoryView<'a>) -> Self {
+    /// Trajectory `trajectory` of a dataset, `view` being `data.trajectory(trajectory)`.
+    pub fn from_view(env: &'a EnvConfig, trajectory: usize, view: &TrajectoryView<'a>) -> Self {
         DroneLanding {
             env,
+            labels: LandingLabels::of(trajectory, view.info),
             platform: view.info.scenario.platform,
             poses: view.poses,
             commands: view.commands,
@@ -83,10 +122,11 @@ impl<'a> DroneLanding<'a> {
         }
     }
 
-    /// A flight of [`smcd_sim::drone::fly`].
-    pub fn from_flight(env: &'a EnvConfig, flight: &'a Flight) -> Self {
+    /// A flight of [`smcd_sim::drone::fly`] with the labels it is logged under.
+    pub fn from_flight(env: &'a EnvConfig, flight: &'a Flight, labels: LandingLabels) -> Self {
         DroneLanding {
             env,
+            labels,
             platform: flight.scenario.platform,
             poses: &flight.poses,
             commands: &flight.commands,
@@ -103,6 +143,95 @@ impl<'a> DroneLanding<'a> {
     pub fn is_empty(&self) -> bool {
         self.phase.is_empty()
     }
+
+    /// The sticks at step `k`.
+    fn command(&self, k: usize) -> Command {
+        let mut a = [0.0f32; COMMAND_DIM];
+        a.copy_from_slice(&self.commands[COMMAND_DIM * k..COMMAND_DIM * (k + 1)]);
+        Command::from_array(a)
+    }
+
+    /// The drone's centre at step `k` (m).
+    fn position_m(&self, k: usize) -> [f64; 3] {
+        let p = &self.poses[7 * k..7 * k + 3];
+        [p[0], p[1], p[2]].map(f64::from)
+    }
+}
+
+/// The landings worth logging of a dataset: for each strategy in order, the first
+/// non-empty landing with it among the known operators' held-out landings, else among the
+/// unknown operators'; at most `max` of them (dataset indices).
+pub fn pick_drone_landings(data: &DroneDataset, max: usize) -> Vec<usize> {
+    let mut picked = Vec::new();
+    for s in Strategy::ALL {
+        let first = [Split::KnownHeldout, Split::Unknown]
+            .iter()
+            .flat_map(|&split| data.indices(split))
+            .find(|&i| data.trajectories()[i].strategy == s && !data.trajectory(i).is_empty());
+        if let Some(i) = first {
+            picked.push(i);
+        }
+    }
+    picked.truncate(max);
+    picked
+}
+
+/// The phase of one step of a landing, with the landing's labels (`<root>/phase`).
+#[derive(Debug, Serialize, JsonSchema)]
+struct DronePhase {
+    /// Index of the landing in the log (its topics are `/drone/landing_<landing>/…`).
+    landing: usize,
+    /// Index of the landing in the dataset.
+    trajectory: usize,
+    /// The pilot's id in the operator population.
+    operator_id: usize,
+    /// `train`, `known_heldout` or `unknown`.
+    split: String,
+    /// The pilot's landing strategy.
+    strategy: String,
+    /// `novice`, `intermediate` or `expert`.
+    skill_class: String,
+    /// Whether the landing ended on the platform's top face.
+    success: bool,
+    /// Control step k.
+    step: usize,
+    /// k · control_dt_s (s).
+    time_s: f64,
+    /// `approach` or `descent`.
+    phase: String,
+    /// 0 approach, 1 descent (plot it against time to see the switch).
+    phase_code: u8,
+    /// Height of the drone's centre above the platform's top face (m).
+    height_above_platform_m: f64,
+    /// Horizontal distance from the drone's centre to the platform's centre (m).
+    horizontal_distance_m: f64,
+}
+
+impl JsonMessage for DronePhase {
+    const SCHEMA_NAME: &'static str = "smcd.DronePhase";
+}
+
+/// The pilot's sticks at one step of a landing, each in [-1, 1] (`<root>/command`).
+#[derive(Debug, Serialize, JsonSchema)]
+struct DroneCommand {
+    /// Index of the landing in the log.
+    landing: usize,
+    /// Control step k.
+    step: usize,
+    /// k · control_dt_s (s).
+    time_s: f64,
+    /// Collective thrust stick (0 = hover).
+    throttle: f64,
+    /// Bank-angle set-point stick (1 = the angle mode's maximum tilt).
+    roll: f64,
+    /// Pitch-angle set-point stick (1 = the angle mode's maximum tilt).
+    pitch: f64,
+    /// Yaw-rate set-point stick (1 = the angle mode's maximum yaw rate).
+    yaw: f64,
+}
+
+impl JsonMessage for DroneCommand {
+    const SCHEMA_NAME: &'static str = "smcd.DroneCommand";
 }
 
 /// The drone as drawn: its collision box and four rotor discs on top.
@@ -138,7 +267,9 @@ fn drone_body(env: &EnvConfig) -> Body {
 }
 
 /// A landing as an episode named `name`: the drone, the platform and a ground spanning the
-/// flight, the sticks and the phase per step.
+/// flight, and per step the drone's pose with a note of the labels, the phase and the
+/// sticks on its label. The sticks and the phase go on the drone's own channels
+/// ([`write_drone_landings`]), not in the frames.
 pub fn drone_episode(name: &str, landing: &DroneLanding) -> Result<EpisodeFrames> {
     let n = landing.len();
     ensure!(n > 0, "landing {name}: no steps");
@@ -151,16 +282,28 @@ pub fn drone_episode(name: &str, landing: &DroneLanding) -> Result<EpisodeFrames
         landing.commands.len(),
         COMMAND_DIM * n
     );
+    let l = &landing.labels;
+    let who = format!(
+        "operator {} ({}, {}), {}",
+        l.operator_id,
+        l.strategy.name(),
+        l.skill_class.name(),
+        if l.success { "lands" } else { "misses" }
+    );
     let steps: Vec<StepFrame> = (0..n)
         .map(|k| {
             let p = &landing.poses[7 * k..7 * k + 7];
+            let c = landing.command(k);
             StepFrame {
                 poses: vec![Pose::from_f32([p[0], p[1], p[2]], [p[3], p[4], p[5], p[6]])],
-                command: landing.commands[COMMAND_DIM * k..COMMAND_DIM * (k + 1)]
-                    .iter()
-                    .map(|&c| f64::from(c))
-                    .collect(),
-                phase: Some(landing.phase[k].name().to_string()),
+                note: format!(
+                    "{who}\n{}  thr {:+.2} roll {:+.2} pitch {:+.2} yaw {:+.2}",
+                    landing.phase[k].name(),
+                    c.throttle,
+                    c.roll,
+                    c.pitch,
+                    c.yaw
+                ),
                 ..Default::default()
             }
         })
@@ -212,14 +355,93 @@ pub fn drone_episode(name: &str, landing: &DroneLanding) -> Result<EpisodeFrames
     })
 }
 
-/// Write `landings` (named `landing 0`, `landing 1`, …) side by side under `/drone`.
+/// Write `landings` (named `landing 0`, `landing 1`, …) side by side under `/drone`: each
+/// one's episode ([`drone_episode`]: `scene`, `scenery`, `position`, `/tf`), and per step
+/// its phase with the landing's labels (`phase`, `smcd.DronePhase`) and its sticks
+/// (`command`, `smcd.DroneCommand`), every landing's step k before any step k + 1.
 pub fn write_drone_landings(log: &McapLog, landings: &[DroneLanding]) -> Result<()> {
     let episodes = landings
         .iter()
         .enumerate()
         .map(|(i, l)| drone_episode(&format!("landing {i}"), l))
         .collect::<Result<Vec<_>>>()?;
-    write_episodes(log, DRONE_PREFIX, &episodes)
+    let offsets = side_by_side(&episodes);
+    struct Landing<'a> {
+        writer: EpisodeWriter<'a>,
+        phase: Channel<Json<DronePhase>>,
+        command: Channel<Json<DroneCommand>>,
+    }
+    let mut logged = episodes
+        .iter()
+        .zip(offsets)
+        .enumerate()
+        .map(|(i, (ep, offset))| {
+            let writer = EpisodeWriter::new(
+                log,
+                DRONE_PREFIX,
+                ep.episode.clone(),
+                offset,
+                palette(i + 2),
+            )?;
+            let name = Some(ep.episode.name.as_str());
+            let topic = |t: &str| format!("{}/{t}", writer.topic_root());
+            Ok(Landing {
+                phase: log.channel(&topic("phase"), name),
+                command: log.channel(&topic("command"), name),
+                writer,
+            })
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let n_steps = landings.iter().map(DroneLanding::len).max().unwrap_or(0);
+    for k in 0..n_steps {
+        for (i, ((landing, ep), out)) in landings.iter().zip(&episodes).zip(&mut logged).enumerate()
+        {
+            if k >= landing.len() {
+                continue;
+            }
+            // The episode writer's log time of step k.
+            let time_s = k as f64 * ep.episode.step_dt_s;
+            let ns = nanos(time_s);
+            out.writer.step(&ep.steps[k])?;
+            let l = &landing.labels;
+            let platform = &landing.platform;
+            let p = landing.position_m(k);
+            let c = platform.centre_xy_m.map(f64::from);
+            let phase = landing.phase[k];
+            out.phase.log_with_time(
+                &Json(DronePhase {
+                    landing: i,
+                    trajectory: l.trajectory,
+                    operator_id: l.operator_id,
+                    split: l.split.name().to_string(),
+                    strategy: l.strategy.name().to_string(),
+                    skill_class: l.skill_class.name().to_string(),
+                    success: l.success,
+                    step: k,
+                    time_s,
+                    phase: phase.name().to_string(),
+                    phase_code: phase.code(),
+                    height_above_platform_m: finite(p[2] - f64::from(platform.height_m)),
+                    horizontal_distance_m: finite((p[0] - c[0]).hypot(p[1] - c[1])),
+                }),
+                ns,
+            );
+            let sticks = landing.command(k);
+            out.command.log_with_time(
+                &Json(DroneCommand {
+                    landing: i,
+                    step: k,
+                    time_s,
+                    throttle: finite(f64::from(sticks.throttle)),
+                    roll: finite(f64::from(sticks.roll)),
+                    pitch: finite(f64::from(sticks.pitch)),
+                    yaw: finite(f64::from(sticks.yaw)),
+                }),
+                ns,
+            );
+        }
+    }
+    Ok(())
 }
 
 /// One collision shape of the quadruped as a body (each shape has its own world pose, as
@@ -282,7 +504,8 @@ mod tests {
     use smcd_sim::drone::{DatasetConfig, Split};
 
     use super::*;
-    use crate::mcap_log::tests::{TestConfig, read_topics};
+    use crate::mcap_log::json_schema;
+    use crate::mcap_log::tests::{TestConfig, check_foxglove_readable, read_topics};
     use crate::scene_log::FilterStats;
     use foxglove::messages::{FrameTransform, SceneUpdate};
 
@@ -297,7 +520,18 @@ mod tests {
             .collect();
         let landings: Vec<DroneLanding> = flights
             .iter()
-            .map(|f| DroneLanding::from_flight(&config.env, f))
+            .enumerate()
+            .map(|(i, f)| {
+                let labels = LandingLabels {
+                    trajectory: 10 + i,
+                    operator_id: 0,
+                    split: Split::Train,
+                    strategy: Strategy::ALL[i],
+                    skill_class: SkillClass::Expert,
+                    success: f.success,
+                };
+                DroneLanding::from_flight(&config.env, f, labels)
+            })
             .collect();
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("drone.mcap");
@@ -318,7 +552,8 @@ mod tests {
             kinds["/drone/landing_0/scene"],
             ["foxglove.SceneUpdate", "protobuf", "protobuf"].map(String::from)
         );
-        assert_eq!(kinds["/drone/landing_1/phase"][0], "smcd.Phase");
+        assert_eq!(kinds["/drone/landing_1/phase"][0], "smcd.DronePhase");
+        assert_eq!(kinds["/drone/landing_1/command"][0], "smcd.DroneCommand");
         let n: Vec<usize> = flights.iter().map(Flight::len).collect();
         assert!(n.iter().all(|&n| n > 20), "{n:?}");
         assert_eq!(topics["/tf"].len(), n[0] + n[1]);
@@ -343,12 +578,20 @@ mod tests {
             let m = n[i] / 2;
             let cmd: Value =
                 serde_json::from_slice(&topics[&format!("{root}/command")][m].1).unwrap();
-            let want: Vec<f64> = f.command(m).iter().map(|&c| f64::from(c)).collect();
-            assert_eq!(cmd["values"], serde_json::json!(want));
-            assert_eq!(cmd["names"][0], "throttle");
+            for (name, &want) in COMMAND_NAMES.iter().zip(f.command(m)) {
+                assert_eq!(cmd[*name], f64::from(want), "{name}");
+            }
+            assert_eq!(cmd["landing"], i);
+            assert_eq!(cmd["step"], m);
             let phase: Value =
                 serde_json::from_slice(&topics[&format!("{root}/phase")][m].1).unwrap();
             assert_eq!(phase["phase"], f.phase[m].name());
+            assert_eq!(phase["phase_code"], f.phase[m].code());
+            assert_eq!(phase["trajectory"], 10 + i);
+            assert_eq!(phase["strategy"], Strategy::ALL[i].name());
+            assert_eq!(phase["success"], f.success);
+            let z = f64::from(f.pose(m).position_m[2]) - f64::from(f.scenario.platform.height_m);
+            assert_eq!(phase["height_above_platform_m"], z);
             // The platform stands where the scenario put it.
             let scenery =
                 SceneUpdate::decode(&topics[&format!("{root}/scenery")][0].1[..]).unwrap();
@@ -360,12 +603,42 @@ mod tests {
         assert_eq!(tf.parent_frame_id, "world");
     }
 
+    /// The drone's own messages have schemas Foxglove's JSON Schema reader takes, and the
+    /// sticks' fields are the simulator's command names in order.
+    #[test]
+    fn drone_schemas_are_readable_by_foxglove() {
+        for (name, schema) in [
+            (DronePhase::SCHEMA_NAME, json_schema::<DronePhase>()),
+            (DroneCommand::SCHEMA_NAME, json_schema::<DroneCommand>()),
+        ] {
+            assert_eq!(schema["title"], name);
+            check_foxglove_readable(&schema, name);
+        }
+        let fields: Vec<String> = json_schema::<DroneCommand>()["properties"]
+            .as_object()
+            .unwrap()
+            .keys()
+            .cloned()
+            .collect();
+        for name in COMMAND_NAMES {
+            assert!(fields.iter().any(|f| f == name), "{name} in {fields:?}");
+        }
+    }
+
     #[test]
     fn a_landing_of_mismatched_lengths_is_an_error() {
         let env = EnvConfig::default();
         let poses = [0.0f32; 7];
         let landing = DroneLanding {
             env: &env,
+            labels: LandingLabels {
+                trajectory: 0,
+                operator_id: 0,
+                split: Split::Train,
+                strategy: Strategy::ALL[0],
+                skill_class: SkillClass::Novice,
+                success: false,
+            },
             platform: Platform::from_array([5.0, 0.0, 0.5, 0.5, 0.5]),
             poses: &poses,
             commands: &[0.0; 3],
@@ -422,6 +695,7 @@ mod tests {
                     } else {
                         Vec::new()
                     },
+                    note: String::new(),
                 })
                 .collect()
         };

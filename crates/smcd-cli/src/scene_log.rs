@@ -216,6 +216,9 @@ pub struct StepFrame {
     /// A predicted path of the tracked point (a planner's predicted torso positions) in
     /// the episode's frame; empty for none.
     pub predicted_path_m: Vec<[f64; 3]>,
+    /// More text for the step's label in the 3D view (its own lines may follow a `\n`);
+    /// empty for none.
+    pub note: String,
 }
 
 /// What stays the same over an episode.
@@ -617,6 +620,9 @@ impl<'a> EpisodeWriter<'a> {
         if let Some(p) = &frame.phase {
             label += &format!("  {p}");
         }
+        if !frame.note.is_empty() {
+            label += &format!("\n{}", frame.note);
+        }
         let above = tracked.unwrap_or([0.0; 3]);
         bodies.texts.push(TextPrimitive {
             pose: Some(fox_pose(&Pose::at([above[0], above[1], above[2] + 0.8]))),
@@ -903,6 +909,7 @@ mod tests {
                         filter: None,
                         phase: Some(if k < 2 { "approach" } else { "descent" }.into()),
                         predicted_path_m: vec![[0.0; 3], [1.0, 1.0, 1.0]],
+                        note: String::new(),
                     }
                 })
                 .collect();

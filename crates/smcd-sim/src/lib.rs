@@ -19,9 +19,11 @@
 //! - [`experiments`]: the look-ahead grid and the control experiment, as functions that
 //!   return plain serialisable results, deterministic for any number of threads;
 //! - [`link_masks`]: what the two-link arm's masks know about its link lengths (A.5);
-//! - [`knn`]: k nearest neighbours (leave-one-out votes, top-k retrieval) for both.
+//! - [`knn`]: k nearest neighbours (leave-one-out votes, top-k retrieval) for both;
 //! - [`ant`]: the quadruped of appendix C on rapier3d (multibody joints, the 41-value
-//!   observation, a crippled leg) and its random-action data, stored as safetensors.
+//!   observation, a crippled leg) and its random-action data, stored as safetensors;
+//! - [`sweep`]: hyper-parameter sweeps over those protocols (and training), each cell a
+//!   seeded job whose row is appended to a JSON-lines file as it finishes.
 //!
 //! ```
 //! use std::sync::Arc;
@@ -40,7 +42,7 @@
 //!
 //! // Look-ahead prediction on held-out arms: M+S, M+N and M+G.
 //! let factory = ArmMethodFactory {
-//!     models: Models { multitask: Some(Arc::new(model)), reptile: None },
+//!     models: Models { multitask: Some(Arc::new(model)), ..Default::default() },
 //!     adaptation: AdaptationConfig {
 //!         filter: FilterConfig { n_particles: 50, ..Default::default() },
 //!         ..Default::default()
@@ -77,6 +79,7 @@ pub mod link_masks;
 pub mod methods;
 pub mod oracle;
 pub mod protocol;
+pub mod sweep;
 pub mod two_link;
 
 pub use control::{

@@ -19,11 +19,16 @@ use crate::tables;
 /// Run `smcd control`.
 pub fn run(args: &ControlArgs) -> Result<()> {
     let reporter = Reporter::new(args.common.quiet);
-    let models = LoadedModels::load(&args.models)?;
+    let models = LoadedModels::load(&args.models, None)?;
     let seed = args.common.seed;
     let setup = ControlSetup {
         experiment: ControlExperimentConfig {
-            control: ControlSetup::task(args.steps, args.feedback),
+            control: ControlSetup::task(
+                args.steps,
+                args.dt_s,
+                args.target_speed_rad_s,
+                args.feedback,
+            ),
             repetitions: args.repetitions,
             seed,
         },

@@ -82,23 +82,54 @@ impl Adam {
         }
     }
 
-    fn step(&mut self, params: &mut [f32], grad: &[f32], lr: f32) {
+    /// One step on the gradient `grad + extra` (`extra`: the second half of a minibatch,
+    /// added element by element as the update reads it).
+    fn step(&mut self, params: &mut [f32], grad: &[f32], extra: Option<&[f32]>, lr: f32) {
         const BETA1: f32 = 0.9;
         const BETA2: f32 = 0.999;
         const EPS: f32 = 1e-8;
         self.t += 1;
         let step_size = lr / (1.0 - BETA1.powi(self.t));
         let inv_bc2 = 1.0 / (1.0 - BETA2.powi(self.t));
-        for (((p, &g), m), v) in params
-            .iter_mut()
-            .zip(grad)
-            .zip(self.m.iter_mut())
-            .zip(self.v.iter_mut())
-        {
-            *m = BETA1 * *m + (1.0 - BETA1) * g;
-            *v = BETA2 * *v + (1.0 - BETA2) * g * g;
-            *p -= step_size * *m / ((*v * inv_bc2).sqrt() + EPS);
-        }
+        let update = |p: &mut [f32], g: &[f32], e: Option<&[f32]>, m: &mut [f32], v: &mut [f32]| {
+            // Compiled for the widest vector unit the CPU has (each element's operations
+            // and their rounding are the same at any width).
+            pulp::Arch::new().dispatch(
+                #[inline(always)]
+                || match e {
+                    None => {
+                        for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m).zip(v) {
+                            *m = BETA1 * *m + (1.0 - BETA1) * g;
+                            *v = BETA2 * *v + (1.0 - BETA2) * g * g;
+                            *p -= step_size * *m / ((*v * inv_bc2).sqrt() + EPS);
+                        }
+                    }
+                    Some(e) => {
+                        for ((((p, &g), &e), m), v) in p.iter_mut().zip(g).zip(e).zip(m).zip(v) {
+                            let g = g + e;
+                            *m = BETA1 * *m + (1.0 - BETA1) * g;
+                            *v = BETA2 * *v + (1.0 - BETA2) * g * g;
+                            *p -= step_size * *m / ((*v * inv_bc2).sqrt() + EPS);
+                        }
+                    }
+                },
+            );
+        };
+        // Two halves of the vector in parallel: the update is element-wise, so the split
+        // changes no value.
+        let mid = params.len() / 2;
+        let (p0, p1) = params.split_at_mut(mid);
+        let (g0, g1) = grad.split_at(mid);
+        let (e0, e1) = match extra {
+            Some(e) => {
+                let (a, b) = e.split_at(mid);
+                (Some(a), Some(b))
+            }
+            None => (None, None),
+        };
+        let (m0, m1) = self.m.split_at_mut(mid);
+        let (v0, v1) = self.v.split_at_mut(mid);
+        join(|| update(p0, g0, e0, m0, v0), || update(p1, g1, e1, m1, v1));
     }
 }
 
@@ -124,6 +155,18 @@ impl Half {
         if starts.is_empty() {
             return ElboSums::default();
         }
+        let sums = self.forward(model, data, starts, eps);
+        let b = starts.len();
+        self.tape
+            .backward(model.arch(), model.params(), &mut self.grad, b, scale);
+        sums
+    }
+
+    /// The forward pass alone (the gradient is left alone).
+    fn forward(&mut self, model: &Vrnn, data: &Dataset, starts: &[usize], eps: &[f32]) -> ElboSums {
+        if starts.is_empty() {
+            return ElboSums::default();
+        }
         let (n_in, n_out) = (data.n_in(), data.n_out());
         let seq_len = self.tape.seq_len();
         let z = model.arch().latent;
@@ -140,11 +183,8 @@ impl Half {
                 );
             }
         }
-        let b = starts.len();
-        let sums = self.tape.forward(model.arch(), model.params(), b);
         self.tape
-            .backward(model.arch(), model.params(), &mut self.grad, b, scale);
-        sums
+            .forward(model.arch(), model.params(), starts.len())
     }
 }
 
@@ -259,12 +299,8 @@ pub fn train_vrnn(
                 || first.run(m, data, &batch[..h0], e0, scale),
                 || second.run(m, data, &batch[h0..], e1, scale),
             );
-            if h0 < b {
-                for (a, &g) in first.grad.iter_mut().zip(&second.grad) {
-                    *a += g;
-                }
-            }
-            adam.step(model.params_mut(), &first.grad, config.lr);
+            let extra = (h0 < b).then_some(&second.grad[..]);
+            adam.step(model.params_mut(), &first.grad, extra, config.lr);
             for s in [s0, s1] {
                 total.nll += s.nll;
                 total.kl += s.kl;
@@ -294,6 +330,78 @@ pub fn train_vrnn(
     }
     report.samples_per_s = samples as f64 / start.elapsed().as_secs_f64().max(1e-9);
     Ok(report)
+}
+
+/// The bound of a trained model on data it may not have seen, per step of its windows.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct VrnnEvaluation {
+    /// The negative ELBO per step at the encoder's mean (`ε = 0`).
+    pub neg_elbo: f64,
+    /// Its KL part per step.
+    pub kl: f64,
+    /// The decoder's squared error at the encoder's mean, per output: how well the
+    /// latent inferred from `(x_t, y_t)` and the state explains `y_t`.
+    pub recon_mse: f64,
+    /// Windows evaluated.
+    pub windows: usize,
+}
+
+/// [`VrnnEvaluation`] of `model` on every task of `data`, cut into consecutive windows
+/// of `seq_len` samples from each task's start (a shorter tail is left out), with the
+/// latent at the encoder's mean. Deterministic.
+///
+/// ```
+/// use smcd_core::Dataset;
+/// use smcd_core::vrnn::{Vrnn, VrnnConfig, evaluate_vrnn};
+///
+/// let x: Vec<f32> = (0..40).map(|i| (i as f32 * 0.37).sin()).collect();
+/// let y: Vec<f32> = x.iter().map(|v| 0.5 * v).collect();
+/// let data = Dataset::new(x, y, 2, 2, vec![0, 9, 20]).unwrap();
+/// let model = Vrnn::init(VrnnConfig { state_dim: 4, feature_dim: 4, hidden_width: 8, ..Default::default() }, 0).unwrap();
+/// let eval = evaluate_vrnn(&model, &data, 2).unwrap();
+/// assert_eq!(eval.windows, 4 + 5);
+/// assert!(eval.recon_mse > 0.0 && eval.neg_elbo.is_finite());
+/// ```
+pub fn evaluate_vrnn(model: &Vrnn, data: &Dataset, seq_len: usize) -> Result<VrnnEvaluation> {
+    check_len("dataset input width (VRNN n_in)", model.n_in(), data.n_in())?;
+    check_len(
+        "dataset output width (VRNN n_out)",
+        model.n_out(),
+        data.n_out(),
+    )?;
+    if seq_len == 0 {
+        return Err(Error::InvalidArgument {
+            name: "seq_len",
+            reason: "must be at least 1".into(),
+        });
+    }
+    let starts: Vec<usize> = (0..data.n_tasks())
+        .flat_map(|t| {
+            let r = data.task_range(t);
+            (r.start..r.end.saturating_sub(seq_len - 1)).step_by(seq_len)
+        })
+        .collect();
+    const BATCH: usize = 64;
+    let arch = model.arch();
+    let mut half = Half {
+        tape: ElboTape::new(arch, BATCH, seq_len),
+        grad: Vec::new(),
+    };
+    let eps = vec![0.0f32; BATCH * seq_len * arch.latent];
+    let mut total = ElboSums::default();
+    for batch in starts.chunks(BATCH) {
+        let s = half.forward(model, data, batch, &eps);
+        total.nll += s.nll;
+        total.kl += s.kl;
+        total.sq_err += s.sq_err;
+    }
+    let steps = (starts.len() * seq_len).max(1) as f64;
+    Ok(VrnnEvaluation {
+        neg_elbo: (total.nll + total.kl) / steps,
+        kl: total.kl / steps,
+        recon_mse: total.sq_err / (steps * data.n_out() as f64),
+        windows: starts.len(),
+    })
 }
 
 /// `(a(), b())`, on two threads with the `parallel` feature.
@@ -362,6 +470,26 @@ mod tests {
         }
     }
 
+    /// A step on two gradient halves moves the parameters exactly as a step on their sum.
+    #[test]
+    fn adam_on_two_halves_equals_adam_on_their_sum() {
+        let k = 101;
+        let mut rng = Rng::from_seed(7);
+        let mut draw = |n| -> Vec<f32> { (0..n).map(|_| rng.normal() as f32).collect() };
+        let start = draw(k);
+        let (mut split, mut summed) = (start.clone(), start);
+        let (mut a, mut b) = (Adam::new(k), Adam::new(k));
+        for _ in 0..5 {
+            let (g, e) = (draw(k), draw(k));
+            let sum: Vec<f32> = g.iter().zip(&e).map(|(g, e)| g + e).collect();
+            a.step(&mut split, &g, Some(&e), 1e-2);
+            b.step(&mut summed, &sum, None, 1e-2);
+        }
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&split), bits(&summed));
+        assert_eq!(bits(&a.m), bits(&b.m));
+    }
+
     /// The flat Adam here moves parameters exactly as [`crate::optim`]'s Adam does.
     #[test]
     fn adam_equals_the_crate_optimiser() {
@@ -382,7 +510,7 @@ mod tests {
             g.weights[0].copy_from_slice(&grad[..k]);
             g.biases[0].copy_from_slice(&grad[k..]);
             reference.step(&mut mlp, &g, 1e-3);
-            adam.step(&mut flat, &grad, 1e-3);
+            adam.step(&mut flat, &grad, None, 1e-3);
         }
         let l = &mlp.layers()[0];
         let want: Vec<u32> = l

@@ -1,7 +1,6 @@
 //! The quadruped ("ant") of the paper's appendix C on rapier3d, and its random-action data.
 //!
-//! The robot is the gym ant as T-MCL's `CrippleAntEnv` defines it (DESIGN §6.1,
-//! `../shared/notes/rigid-body-tasks.md` §1): a sphere torso and four legs of two hinges
+//! The robot is the gym ant as T-MCL's `CrippleAntEnv` defines it (docs/quadruped.md): a sphere torso and four legs of two hinges
 //! each, eight torque motors of gear 150 driven by commands in `[-1, 1]`, a physics step of
 //! 0.01 s and five physics steps per control step (`dt = 0.05 s`), a 41-value observation,
 //! the reward "forward velocity of the torso plus 0.05", no termination, and a crippled leg
@@ -57,11 +56,15 @@
 
 pub mod body;
 pub mod data;
+pub mod dynamics;
 pub mod env;
+pub mod mpc;
 pub mod observation;
 
 pub use data::{AntDataset, CollectConfig, collect};
+pub use dynamics::{DynamicsConfig, DynamicsReport, RolloutError, open_loop_error, train_dynamics};
 pub use env::{AntConfig, AntEnv, AntState, Step};
+pub use mpc::{EvalConfig, EvalResult, PlannerKind, evaluate};
 pub use observation::{OBS_DIM, forward_reward};
 
 use std::fmt;

@@ -1,14 +1,17 @@
 //! The `drone.mcap` that `smcd drone run` writes is read back with the mcap crate's
-//! readers: its channels and schemas, one message per step of each logged landing on every
-//! channel, the phases and commands against the cached dataset's own labels, the scene's
-//! drone, platform and trail, and the metadata record.
+//! readers: its channels and schemas (Foxglove's typed scene messages as protobuf, smcd's
+//! own as JSON with schemars' JSON Schemas), one message per step of each logged landing
+//! on every per-step channel, the phases and commands against the cached dataset's own
+//! labels, the scene's drone, platform and trail, and the metadata record.
 
 mod common;
 
 use std::collections::{BTreeMap, BTreeSet};
 
+use foxglove::messages::{FrameTransform, SceneUpdate};
+use prost::Message as _;
 use serde_json::Value;
-use smcd_sim::drone::{DroneDataset, Split, Strategy};
+use smcd_sim::drone::{COMMAND_NAMES, DroneDataset, Split, Strategy};
 
 /// A small JSON Schema check: types of every present field, recursively, and required keys.
 fn validate(schema: &Value, v: &Value, path: &str) {
@@ -95,44 +98,57 @@ fn drone_log_reads_back() {
     let summary = mcap::Summary::read(&bytes)
         .unwrap()
         .expect("a summary section");
-    let mut expected: BTreeMap<String, &str> = BTreeMap::new();
-    expected.insert("/tf".into(), "foxglove.FrameTransform");
+    // Topic → (schema name, encoding of the messages).
+    let mut expected: BTreeMap<String, (&str, &str)> = BTreeMap::new();
+    expected.insert("/tf".into(), ("foxglove.FrameTransform", "protobuf"));
     for i in 0..want.len() {
-        expected.insert(format!("/drone/{i}/scene"), "foxglove.SceneUpdate");
-        expected.insert(format!("/drone/{i}/phase"), "smcd.DronePhase");
-        expected.insert(format!("/drone/{i}/command"), "smcd.DroneCommand");
+        for (name, schema, encoding) in [
+            ("scene", "foxglove.SceneUpdate", "protobuf"),
+            ("scenery", "foxglove.SceneUpdate", "protobuf"),
+            ("position", "smcd.Position", "json"),
+            ("phase", "smcd.DronePhase", "json"),
+            ("command", "smcd.DroneCommand", "json"),
+        ] {
+            expected.insert(format!("/drone/landing_{i}/{name}"), (schema, encoding));
+        }
     }
-    let mut schemas_by_channel = BTreeMap::new();
+    let mut json_schemas = BTreeMap::new();
     let mut topics = BTreeSet::new();
     for ch in summary.channels.values() {
-        assert_eq!(ch.message_encoding, "json", "{}", ch.topic);
         let schema = ch.schema.as_ref().expect("every channel has a schema");
-        assert_eq!(schema.encoding, "jsonschema");
-        assert_eq!(
-            Some(&schema.name.as_str()),
-            expected.get(&ch.topic),
-            "schema of {}",
-            ch.topic
-        );
-        schemas_by_channel.insert(
-            ch.id,
-            serde_json::from_slice::<Value>(&schema.data).unwrap(),
-        );
+        let (name, encoding) = expected[&ch.topic];
+        assert_eq!(schema.name, name, "schema of {}", ch.topic);
+        assert_eq!(ch.message_encoding, encoding, "{}", ch.topic);
+        if encoding == "json" {
+            assert_eq!(schema.encoding, "jsonschema", "{}", ch.topic);
+            json_schemas.insert(
+                ch.id,
+                serde_json::from_slice::<Value>(&schema.data).unwrap(),
+            );
+        } else {
+            assert_eq!(schema.encoding, "protobuf", "{}", ch.topic);
+        }
         topics.insert(ch.topic.clone());
     }
     assert_eq!(topics, expected.keys().cloned().collect::<BTreeSet<_>>());
 
-    // Message counts: one per step of each landing on its channels, /tf one per landing-step.
+    // Message counts: one per step of each landing on its per-step channels, the scenery
+    // once, /tf one per landing-step.
     let lens: Vec<usize> = want.iter().map(|&i| data.trajectory(i).len()).collect();
     let stats = summary.stats.as_ref().expect("statistics");
     assert_eq!(stats.metadata_count, 1);
+    let landing_of = |topic: &str| -> (usize, String) {
+        let parts: Vec<&str> = topic.split('/').collect();
+        let i = parts[2].strip_prefix("landing_").unwrap().parse().unwrap();
+        (i, parts[3].to_string())
+    };
     for (id, count) in &stats.channel_message_counts {
         let topic = &summary.channels[id].topic;
         let n = if topic == "/tf" {
             lens.iter().sum::<usize>()
         } else {
-            let i: usize = topic.split('/').nth(2).unwrap().parse().unwrap();
-            lens[i]
+            let (i, name) = landing_of(topic);
+            if name == "scenery" { 1 } else { lens[i] }
         };
         assert_eq!(*count, n as u64, "messages on {topic}");
     }
@@ -146,79 +162,104 @@ fn drone_log_reads_back() {
     let mut phase_changes = vec![0usize; want.len()];
     let mut last_phase: Vec<Option<String>> = vec![None; want.len()];
     let mut scenes = vec![0usize; want.len()];
+    let mut commands = vec![0usize; want.len()];
     for msg in mcap::MessageStream::new(&bytes).unwrap() {
         let msg = msg.unwrap();
-        let v: Value = serde_json::from_slice(&msg.data).unwrap();
         let topic = msg.channel.topic.as_str();
-        validate(&schemas_by_channel[&msg.channel.id], &v, topic);
         if topic == "/tf" {
+            let tf = FrameTransform::decode(&msg.data[..]).unwrap();
+            assert_eq!(tf.parent_frame_id, "world");
+            assert!(tf.child_frame_id.starts_with("drone/landing_"));
             continue;
         }
-        let parts: Vec<&str> = topic.split('/').collect();
-        let i: usize = parts[2].parse().unwrap();
+        let (i, name) = landing_of(topic);
         let view = data.trajectory(want[i]);
         let info = view.info;
-        let k = v["step"].as_u64().map(|k| k as usize);
-        match parts[3] {
-            "phase" => {
-                let k = k.unwrap();
-                assert_eq!(v["landing"], i);
-                assert_eq!(v["trajectory"], want[i]);
-                assert_eq!(v["operator_id"], info.operator_id);
-                assert_eq!(v["strategy"], info.strategy.name());
-                assert_eq!(v["skill_class"], info.skill_class.name());
-                assert_eq!(v["success"], info.success);
-                assert_eq!(v["phase"], view.phase[k].name());
-                assert_eq!(v["phase_code"], view.phase[k].code());
-                assert_eq!(msg.log_time, (k as f64 * dt_s * 1e9).round() as u64);
-                let p = v["phase"].as_str().unwrap().to_string();
-                if last_phase[i].as_ref().is_some_and(|q| *q != p) {
-                    phase_changes[i] += 1;
+        let plat = info.scenario.platform;
+        let at_step = |k: usize| (k as f64 * dt_s * 1e9).round() as u64;
+        if let Some(schema) = json_schemas.get(&msg.channel.id) {
+            let v: Value = serde_json::from_slice(&msg.data).unwrap();
+            validate(schema, &v, topic);
+            let k = v["step"].as_u64().unwrap() as usize;
+            assert_eq!(msg.log_time, at_step(k), "{topic} step {k}");
+            match name.as_str() {
+                "phase" => {
+                    assert_eq!(v["landing"], i);
+                    assert_eq!(v["trajectory"], want[i]);
+                    assert_eq!(v["operator_id"], info.operator_id);
+                    assert_eq!(v["split"], info.split.name());
+                    assert_eq!(v["strategy"], info.strategy.name());
+                    assert_eq!(v["skill_class"], info.skill_class.name());
+                    assert_eq!(v["success"], info.success);
+                    assert_eq!(v["phase"], view.phase[k].name());
+                    assert_eq!(v["phase_code"], view.phase[k].code());
+                    let p = v["phase"].as_str().unwrap().to_string();
+                    if last_phase[i].as_ref().is_some_and(|q| *q != p) {
+                        phase_changes[i] += 1;
+                    }
+                    last_phase[i] = Some(p);
+                    let z = view.pose(k).position_m[2] - plat.height_m;
+                    let got = v["height_above_platform_m"].as_f64().unwrap();
+                    assert!((got - f64::from(z)).abs() < 1e-6, "{got} vs {z}");
                 }
-                last_phase[i] = Some(p);
-                let z = view.pose(k).position_m[2] - info.scenario.platform.height_m;
-                let got = v["height_above_platform_m"].as_f64().unwrap();
-                assert!((got - f64::from(z)).abs() < 1e-6, "{got} vs {z}");
-            }
-            "command" => {
-                let k = k.unwrap();
-                let sticks = view.command(k);
-                for (j, name) in ["throttle", "roll", "pitch", "yaw"].iter().enumerate() {
-                    // The f32 stick, exactly (JSON's f64 text parses back within an f64 ulp).
-                    assert_eq!(v[*name].as_f64().unwrap() as f32, sticks[j], "{name}");
+                "command" => {
+                    assert_eq!(k, commands[i], "commands in step order");
+                    commands[i] += 1;
+                    let sticks = view.command(k);
+                    for (j, name) in COMMAND_NAMES.iter().enumerate() {
+                        // The f32 stick, exactly (JSON's f64 text parses back within an f64 ulp).
+                        assert_eq!(v[*name].as_f64().unwrap() as f32, sticks[j], "{name}");
+                    }
                 }
+                "position" => {
+                    let p = view.pose(k).position_m;
+                    assert_eq!(v["z_m"].as_f64().unwrap(), f64::from(p[2]));
+                }
+                other => panic!("unexpected JSON topic {other}"),
             }
+            continue;
+        }
+        let scene = SceneUpdate::decode(&msg.data[..]).unwrap();
+        match name.as_str() {
             "scene" => {
+                let k = scenes[i];
                 scenes[i] += 1;
-                let e = &v["entities"][0];
-                assert_eq!(e["frame_id"], format!("landing/{i}"));
-                let cubes = e["cubes"].as_array().unwrap();
-                assert_eq!(cubes.len(), 3, "drone, platform, ground");
-                // The drone's body at the dataset's pose; the platform's box at its place.
-                let n = scenes[i] - 1;
-                let pose = view.pose(n);
-                for (axis, x) in ["x", "y", "z"].iter().zip(pose.position_m) {
-                    let got = cubes[0]["pose"]["position"][*axis].as_f64().unwrap();
-                    assert!((got - f64::from(x)).abs() < 1e-6);
-                }
-                let plat = info.scenario.platform;
-                assert!(
-                    (cubes[1]["size"]["z"].as_f64().unwrap() - f64::from(plat.height_m)).abs()
-                        < 1e-6
-                );
-                assert_eq!(e["spheres"].as_array().unwrap().len(), 4, "four rotors");
-                let lines = e["lines"].as_array().unwrap();
-                if n > 0 {
-                    let trail = &lines[1];
-                    let pts = trail["points"].as_array().unwrap();
-                    assert_eq!(pts.len(), trail["colors"].as_array().unwrap().len());
-                    assert_eq!(pts.len(), n.div_ceil(4) + 1, "trail of step {n}");
+                assert_eq!(msg.log_time, at_step(k), "{topic} step {k}");
+                let bodies = &scene.entities[0];
+                assert_eq!(bodies.frame_id, format!("drone/landing_{i}"));
+                assert_eq!(bodies.cubes.len(), 1, "the drone's box");
+                assert_eq!(bodies.cylinders.len(), 4, "four rotors");
+                // The drone's box at the dataset's pose, exactly.
+                let pose = view.pose(k);
+                let cube = bodies.cubes[0].pose.unwrap();
+                let (p, q) = (cube.position.unwrap(), cube.orientation.unwrap());
+                assert_eq!([p.x, p.y, p.z], pose.position_m.map(f64::from));
+                assert_eq!([q.x, q.y, q.z, q.w], pose.orientation_xyzw.map(f64::from));
+                // The label names the step's phase; the trail has every step so far.
+                assert!(bodies.texts[0].text.contains(view.phase[k].name()));
+                if k > 0 {
+                    let trail = &scene.entities[1].lines[0];
+                    // Up to 399 points every one is drawn; longer trails are thinned.
+                    let n = trail.points.len();
+                    if k < 399 {
+                        assert_eq!(n, k + 1, "trail of step {k}");
+                    } else {
+                        assert!(n <= 401, "trail of step {k}: {n} points");
+                    }
                 }
             }
-            other => panic!("unexpected topic {other}"),
+            "scenery" => {
+                let platform = &scene.entities[0].cubes[1];
+                let size = platform.size.unwrap();
+                assert!((size.z - f64::from(plat.height_m)).abs() < 1e-6);
+                let c = platform.pose.unwrap().position.unwrap();
+                assert_eq!([c.x, c.y], plat.centre_xy_m.map(f64::from));
+            }
+            other => panic!("unexpected scene topic {other}"),
         }
     }
     assert_eq!(scenes, lens);
+    assert_eq!(commands, lens);
     for (i, &j) in want.iter().enumerate() {
         // The log shows the dataset's phase sequence: as many switches as it has.
         let ph = data.trajectory(j).phase;

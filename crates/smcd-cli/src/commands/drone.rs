@@ -12,7 +12,7 @@
 //! 5. the look-ahead RMSE grid of `M+S`, `M+N`, `M+G`, `R+S`, `R+N`, `R+G`, and what the
 //!    masks know;
 //! 6. `drone.json`, the figures (`drone-lookahead`, `drone-interpret`, SVG and PNG),
-//!    `drone.mcap` (a landing of each strategy in 3D, [`drone_log`]) and a summary on
+//!    `drone.mcap` (a landing of each strategy in 3D, [`robot_log`](crate::robot_log)) and a summary on
 //!    stdout.
 //!
 //! `--seed s` adds `s` to every seed of the study (data, initial weights, training,
@@ -36,13 +36,14 @@ use smcd_sim::drone::{
 use smcd_sim::methods::{LearnedMethod, Training};
 
 use crate::cli::{DroneArgs, DroneCommand, DroneRunArgs, ImageFormat, Profile};
-use crate::drone_log;
 use crate::figures;
+use crate::mcap_log::McapLog;
 use crate::progress::{Reporter, with_threads};
 use crate::results::{
     DroneDataSummary, DroneOutput, DroneRecord, DroneTimings, ModelRecord, ModelsRecord,
     as_json_value, version, write_json,
 };
+use crate::robot_log::{DroneLanding, pick_drone_landings, write_drone_landings};
 use crate::tables;
 
 /// The cached dataset.
@@ -553,12 +554,14 @@ fn run_study(args: &DroneRunArgs) -> Result<()> {
         &formats,
     )?);
     let mcap = out.join(MCAP_FILE);
-    drone_log::write_drone_log(
-        &mcap,
-        &output.config,
-        &data,
-        &drone_log::pick_landings(&data, MCAP_LANDINGS),
-    )?;
+    let env = &data.config().env;
+    let landings: Vec<DroneLanding> = pick_drone_landings(&data, MCAP_LANDINGS)
+        .into_iter()
+        .map(|i| DroneLanding::from_view(env, i, &data.trajectory(i)))
+        .collect();
+    let log = McapLog::create(Some(&mcap), &output.config, None)?;
+    write_drone_landings(&log, &landings)?;
+    log.finish()?;
     files.push(mcap);
     output.timings.outputs_s = t.elapsed().as_secs_f64();
     output.timings.total_s = start.elapsed().as_secs_f64();

@@ -16,6 +16,7 @@
 //! - `progress`: progress bars and notes on stderr.
 #![forbid(unsafe_code)]
 
+mod ant_log;
 mod arm_log;
 mod cli;
 mod commands;

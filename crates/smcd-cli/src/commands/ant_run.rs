@@ -12,13 +12,16 @@ use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 use serde_json::json;
 use smcd_core::{MaskedMlp, SigmaObs};
-use smcd_sim::ant::experiment::{self, ExperimentConfig, ExperimentResult, Setting, TuneReport};
+use smcd_sim::ant::experiment::{
+    self, Cell, ExperimentConfig, ExperimentResult, Setting, TuneReport,
+};
 use smcd_sim::ant::{
     AntDataset, CollectConfig, DynamicsConfig, DynamicsReport, PlannerKind, RolloutError,
     open_loop_error, train_dynamics,
 };
 use smcd_sim::methods::{Adaptation, AdaptationConfig};
 
+use crate::ant_log::RecordedEpisode;
 use crate::cli::{AntProfile, AntRunArgs};
 use crate::progress::{Reporter, with_threads};
 
@@ -300,7 +303,9 @@ fn write_outputs(
         &args.out.join("ant"),
         &args.format,
     )?);
-    let _ = (model, reporter);
+    let mcap = args.out.join("ant.mcap");
+    write_mcap(&mcap, model, &result.config, reporter)?;
+    written.push(mcap);
     if args.json {
         println!("{}", serde_json::to_string(&doc)?);
     } else {
@@ -310,6 +315,55 @@ fn write_outputs(
         }
     }
     Ok(())
+}
+
+/// One crippled episode (the first) of CEM (or the first planner) per adaptation,
+/// recorded step by step: the same episode the experiment ran.
+fn recorded_episodes(
+    model: &Arc<MaskedMlp>,
+    config: &ExperimentConfig,
+) -> Result<Vec<RecordedEpisode>> {
+    let planner = if config.planners.contains(&PlannerKind::Cem) {
+        PlannerKind::Cem
+    } else {
+        config.planners[0]
+    };
+    config
+        .adaptations
+        .iter()
+        .map(|&adaptation| {
+            let cell = Cell {
+                planner,
+                adaptation,
+                setting: Setting::Crippled,
+            };
+            let mut steps = Vec::with_capacity(config.steps);
+            let outcome = experiment::run_episode(
+                model,
+                config,
+                cell,
+                0,
+                Some(&mut |r| steps.push(r.clone())),
+            )?;
+            Ok(RecordedEpisode {
+                cell,
+                cripple: outcome.cripple,
+                steps,
+            })
+        })
+        .collect()
+}
+
+fn write_mcap(
+    path: &Path,
+    model: &Arc<MaskedMlp>,
+    config: &ExperimentConfig,
+    reporter: &Reporter,
+) -> Result<()> {
+    let stage = reporter.bar("record", config.adaptations.len() as u64);
+    let episodes = recorded_episodes(model, config)?;
+    stage.finish("one crippled episode per adaptation");
+    crate::ant_log::write_experiment(path, config, &episodes)
 }
 
 fn print_table(result: &ExperimentResult) {

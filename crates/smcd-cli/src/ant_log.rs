@@ -1,0 +1,136 @@
+//! `ant.mcap` of `smcd ant run`: one crippled episode per adaptation, side by side under
+//! `/ant/<planner+adaptation>/…` (through [`robot_log`](crate::robot_log)): the robot's
+//! collision shapes in 3D with the crippled leg in red, the ground, the torso's trail,
+//! the commands the motors received and the reward, SMCD's ESS and log evidence, and the
+//! planner's predicted torso path at every step.
+
+use anyhow::Result;
+use smcd_sim::ant::body::{Geom, GeomShape};
+use smcd_sim::ant::experiment::{Cell, ExperimentConfig, StepRecord};
+use smcd_sim::ant::{ACTION_DIM, CONTROL_DT_S, Leg};
+use smcd_sim::methods::LabelStyle;
+
+use crate::mcap_log::McapLog;
+use crate::results::ConfigRecord;
+use crate::robot_log::{ant_body, ant_episode, write_ant_episodes};
+use crate::scene_log::{Body, EpisodeFrames, FilterStats, Pose, Shape, StepFrame};
+
+/// A recorded episode: its cell, its crippled leg and its steps.
+pub struct RecordedEpisode {
+    /// Planner, adaptation, setting.
+    pub cell: Cell,
+    /// The crippled leg (`None` on the intact robot).
+    pub cripple: Option<Leg>,
+    /// Every step.
+    pub steps: Vec<StepRecord>,
+}
+
+impl ConfigRecord for ExperimentConfig {
+    fn seed(&self) -> u64 {
+        self.seed
+    }
+    fn control_task(&self) -> Option<(f64, f64)> {
+        None
+    }
+}
+
+fn shape(g: &Geom) -> Shape {
+    match g.shape {
+        GeomShape::Sphere { radius_m } => Shape::Sphere {
+            radius_m: f64::from(radius_m),
+        },
+        GeomShape::Capsule {
+            radius_m,
+            half_length_m,
+        } => Shape::Capsule {
+            radius_m: f64::from(radius_m),
+            half_length_m: f64::from(half_length_m),
+        },
+    }
+}
+
+/// The robot's shapes as bodies, the crippled leg's red.
+fn bodies(geoms: &[Geom], cripple: Option<Leg>) -> Vec<Body> {
+    geoms
+        .iter()
+        .map(|g| {
+            let crippled = cripple.is_some() && g.link.leg() == cripple;
+            ant_body(g.name, shape(g), crippled)
+        })
+        .collect()
+}
+
+/// Names of the eight commands: the motor's index and its leg.
+fn command_names() -> Vec<String> {
+    (0..ACTION_DIM)
+        .map(|i| {
+            let leg = Leg::ALL
+                .into_iter()
+                .find(|l| l.action_indices().contains(&i))
+                .expect("every motor belongs to a leg");
+            format!("{i} ({leg})")
+        })
+        .collect()
+}
+
+fn frame(r: &StepRecord, n_particles: usize) -> StepFrame {
+    StepFrame {
+        poses: r
+            .geoms
+            .iter()
+            .map(|g| Pose::from_f32(g.position_m, g.rotation_xyzw))
+            .collect(),
+        command: r.commands.iter().map(|&c| f64::from(c)).collect(),
+        reward: Some(r.reward),
+        filter: r
+            .ess
+            .zip(r.log_evidence)
+            .map(|(ess, log_evidence)| FilterStats {
+                ess,
+                n_particles,
+                log_evidence,
+            }),
+        phase: None,
+        predicted_path_m: r
+            .predicted_torso_m
+            .iter()
+            .map(|p| p.map(f64::from))
+            .collect(),
+        note: format!("plan {:.1} ms, adapt {:.2} ms", r.plan_ms, r.adapt_ms),
+    }
+}
+
+/// Write `episodes` (each non-empty) to `path`, with `config` in the metadata.
+pub fn write_experiment(
+    path: &std::path::Path,
+    config: &ExperimentConfig,
+    episodes: &[RecordedEpisode],
+) -> Result<()> {
+    let frames: Vec<EpisodeFrames> = episodes
+        .iter()
+        .filter(|e| !e.steps.is_empty())
+        .map(|e| {
+            let name = format!(
+                "{}+{}",
+                e.cell.planner.name().to_uppercase(),
+                e.cell.adaptation.label(LabelStyle::Long)
+            );
+            EpisodeFrames {
+                episode: ant_episode(
+                    &name,
+                    CONTROL_DT_S,
+                    bodies(&e.steps[0].geoms, e.cripple),
+                    command_names(),
+                ),
+                steps: e
+                    .steps
+                    .iter()
+                    .map(|r| frame(r, config.adaptation.filter.n_particles))
+                    .collect(),
+            }
+        })
+        .collect();
+    let log = McapLog::create(Some(path), config, None)?;
+    write_ant_episodes(&log, &frames)?;
+    log.finish()
+}

@@ -64,7 +64,7 @@ pub mod observation;
 pub use data::{AntDataset, CollectConfig, collect};
 pub use dynamics::{DynamicsConfig, DynamicsReport, RolloutError, open_loop_error, train_dynamics};
 pub use env::{AntConfig, AntEnv, AntState, Step};
-pub use mpc::{EvalConfig, EvalResult, PlannerKind, evaluate};
+pub use mpc::{EvalConfig, EvalResult, EvalStep, PlannerKind, evaluate, evaluate_observed};
 pub use observation::{OBS_DIM, forward_reward};
 
 use std::fmt;

@@ -137,6 +137,22 @@ pub struct EvalResult {
     pub plan_ms_median: f64,
 }
 
+/// One control step of an evaluation, as [`evaluate_observed`] shows it.
+#[derive(Debug, Clone, Copy)]
+pub struct EvalStep<'a> {
+    /// The episode (0-based).
+    pub episode: usize,
+    /// The step just taken (0-based).
+    pub step: usize,
+    /// The environment after the step: its [`AntEnv::geoms`], [`AntEnv::last_commands`]
+    /// (the commands applied), its configuration (the crippled leg).
+    pub env: &'a AntEnv,
+    /// The action the planner (or the random floor) chose, before clipping and crippling.
+    pub action: &'a [f32; ACTION_DIM],
+    /// The step's reward.
+    pub reward: f64,
+}
+
 /// Run `config.episodes` episodes of `config.steps` steps with `model` (eval mode; the
 /// planners need one, `random` reads none), calling `progress(episode, step)` after each
 /// step.
@@ -144,6 +160,16 @@ pub fn evaluate(
     model: Option<&MaskedMlp>,
     config: &EvalConfig,
     progress: &mut dyn FnMut(usize, usize),
+) -> Result<EvalResult> {
+    evaluate_observed(model, config, &mut |s| progress(s.episode, s.step + 1))
+}
+
+/// [`evaluate`], calling `observe` after each step with the environment as it is then
+/// (to log the episodes); the result is the same.
+pub fn evaluate_observed(
+    model: Option<&MaskedMlp>,
+    config: &EvalConfig,
+    observe: &mut dyn FnMut(&EvalStep<'_>),
 ) -> Result<EvalResult> {
     if config.episodes == 0 || config.steps == 0 {
         return Err(Error::InvalidArgument {
@@ -215,7 +241,13 @@ pub fn evaluate(
             let step = env.step(&action)?;
             rewards.push(step.reward);
             obs = step.observation;
-            progress(e, t + 1);
+            observe(&EvalStep {
+                episode: e,
+                step: t,
+                env: &env,
+                action: &action,
+                reward: step.reward,
+            });
         }
         let speed = (f64::from(obs[COM_X]) - x0) / (config.steps as f64 * CONTROL_DT_S);
         episodes.push(EpisodeResult {

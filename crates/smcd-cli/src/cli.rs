@@ -168,6 +168,13 @@ pub struct AntEvalArgs {
     /// Cripple this leg (0-3 or front-left, front-right, back-left, back-right).
     #[arg(long)]
     pub cripple: Option<smcd_sim::ant::Leg>,
+    /// Write the episodes in 3D to this MCAP file (one after another, side by side; the
+    /// crippled leg in red), with their commands and rewards.
+    #[arg(long, value_name = "FILE")]
+    pub mcap: Option<PathBuf>,
+    /// Live view of the episodes' channels.
+    #[command(flatten)]
+    pub live: LiveArgs,
     /// Print the result as JSON.
     #[arg(long)]
     pub json: bool,

@@ -27,12 +27,12 @@ mod recording;
 mod results;
 #[expect(
     dead_code,
-    reason = "the 3D logs of the drone and ant commands to come; exercised by their unit tests"
+    reason = "the whole-episode quadruped writer for `smcd ant run` (issue 12) and the flight-landing constructor; exercised by their unit tests"
 )]
 mod robot_log;
 #[expect(
     dead_code,
-    reason = "the rigid-body episodes of the drone and ant commands to come (the arm's log uses its scene helpers); exercised by its unit tests"
+    reason = "write_episodes and EpisodeWriter::frame_id, for `smcd ant run` (issue 12); exercised by its unit tests"
 )]
 mod scene_log;
 mod setup;

@@ -18,6 +18,8 @@ use anyhow::{Result, ensure};
 use foxglove::Channel;
 use schemars::JsonSchema;
 use serde::Serialize;
+use smcd_sim::ant::body::{Geom, GeomShape};
+use smcd_sim::ant::{ACTION_DIM, Leg};
 use smcd_sim::drone::{
     COMMAND_DIM, COMMAND_NAMES, Command, DroneDataset, EnvConfig, Flight, Phase, Platform,
     SkillClass, Split, Strategy, TrajectoryInfo, TrajectoryView,
@@ -448,6 +450,73 @@ pub fn write_drone_landings(log: &McapLog, landings: &[DroneLanding]) -> Result<
 /// `AntEnv::geoms()` gives them), red if it belongs to the crippled leg.
 pub fn ant_body(name: &str, shape: Shape, crippled: bool) -> Body {
     Body::single(name, shape, if crippled { CRIPPLED_RGBA } else { ANT_RGBA })
+}
+
+/// Whether shape `i` of [`AntEnv::geoms`](smcd_sim::ant::AntEnv::geoms) belongs to `leg`:
+/// after the torso sphere come each leg's aux, thigh and shin capsules, in
+/// [`Leg::ALL`] order.
+fn geom_of_leg(i: usize, leg: Leg) -> bool {
+    i > 0 && (i - 1) / 3 == leg.index()
+}
+
+/// The quadruped as drawn: one body per collision shape of
+/// [`AntEnv::geoms`](smcd_sim::ant::AntEnv::geoms) (in its order, the torso first), the
+/// crippled leg's aux, thigh and shin in red.
+pub fn ant_bodies(geoms: &[Geom], cripple: Option<Leg>) -> Vec<Body> {
+    geoms
+        .iter()
+        .enumerate()
+        .map(|(i, g)| {
+            let shape = match g.shape {
+                GeomShape::Sphere { radius_m } => Shape::Sphere {
+                    radius_m: f64::from(radius_m),
+                },
+                GeomShape::Capsule {
+                    radius_m,
+                    half_length_m,
+                } => Shape::Capsule {
+                    radius_m: f64::from(radius_m),
+                    half_length_m: f64::from(half_length_m),
+                },
+            };
+            ant_body(
+                g.name,
+                shape,
+                cripple.is_some_and(|leg| geom_of_leg(i, leg)),
+            )
+        })
+        .collect()
+}
+
+/// The world poses of the shapes of [`ant_bodies`], for [`StepFrame::poses`] (exact).
+pub fn ant_poses(geoms: &[Geom]) -> Vec<Pose> {
+    geoms
+        .iter()
+        .map(|g| Pose::from_f32(g.position_m, g.rotation_xyzw))
+        .collect()
+}
+
+/// Names of the quadruped's eight commands in action order: `hip_<leg>` and
+/// `ankle_<leg>` by [`Leg::index`] (as its shapes are named `thigh_<leg>`, `shin_<leg>`).
+pub fn ant_command_names() -> Vec<String> {
+    (0..ACTION_DIM)
+        .map(|i| {
+            Leg::ALL
+                .iter()
+                .find_map(|leg| {
+                    let [hip, ankle] = leg.action_indices();
+                    let joint = if i == hip {
+                        "hip"
+                    } else if i == ankle {
+                        "ankle"
+                    } else {
+                        return None;
+                    };
+                    Some(format!("{joint}_{}", leg.index()))
+                })
+                .unwrap_or_else(|| format!("u{i}"))
+        })
+        .collect()
 }
 
 /// An episode of the quadruped under adaptation method `method`: `bodies` (from

@@ -486,6 +486,7 @@ pub struct EpisodeWriter<'a> {
     filter: Option<Channel<Json<FilterStatsMsg>>>,
     phase: Option<Channel<Json<PhaseMsg>>>,
     topic_root: String,
+    start_s: f64,
     next_step: usize,
     trail_m: Vec<[f64; 3]>,
     return_sum: f64,
@@ -534,10 +535,18 @@ impl<'a> EpisodeWriter<'a> {
             offset_m,
             rgb,
             topic_root: root,
+            start_s: 0.0,
             next_step: 0,
             trail_m: Vec::new(),
             return_sum: 0.0,
         })
+    }
+
+    /// Log step k at `start_s + k · step_dt_s` instead of `k · step_dt_s` (for episodes
+    /// written one after another in one log); the messages' `step` stays k.
+    pub fn starting_at(mut self, start_s: f64) -> Self {
+        self.start_s = start_s;
+        self
     }
 
     /// The topics' common prefix, `<prefix>/<slug>`.
@@ -570,7 +579,7 @@ impl<'a> EpisodeWriter<'a> {
                 ep.command_names.len()
             );
         }
-        let t = k as f64 * ep.step_dt_s;
+        let t = self.start_s + k as f64 * ep.step_dt_s;
         let ns = nanos(t);
         self.log.advance_to(ns);
         let channel_head = || (ep.name.clone(), k, t);

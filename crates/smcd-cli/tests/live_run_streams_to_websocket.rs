@@ -3,6 +3,8 @@
 //! receives the server info and the advertisement of the log's channels with their
 //! schemas, subscribes to `/tf` and receives transforms that decode to the arms' frames
 //! (the server binds the loopback address only); the run still writes its files.
+//! `smcd ant eval --live` streams its episode the same way: the robot's frame on `/tf`
+//! and its scene, command and reward channels.
 
 use std::io::{BufRead, BufReader};
 use std::net::{IpAddr, TcpStream, UdpSocket};
@@ -23,21 +25,18 @@ fn outward_address() -> Option<IpAddr> {
     (!ip.is_loopback() && !ip.is_unspecified()).then_some(ip)
 }
 
-#[test]
-fn live_run_streams_to_websocket() {
-    let dir = tempfile::tempdir().unwrap();
-    let out = dir.path().join("run");
+/// A running `smcd` with a live server, and a WebSocket client connected to it.
+struct Live {
+    child: std::process::Child,
+    stderr: BufReader<std::process::ChildStderr>,
+    ws: tungstenite::WebSocket<TcpStream>,
+}
+
+/// Start `smcd args` (which must ask for `--live --live-port 0`), read the server's URL from
+/// its stderr, check that only the loopback interface answers, and connect.
+fn start_live(args: &[&std::ffi::OsStr]) -> Live {
     let mut child = Command::new(env!("CARGO_BIN_EXE_smcd"))
-        .args([
-            "run",
-            "--tiny",
-            "--live",
-            "--live-port",
-            "0",
-            "--quiet",
-            "--out",
-        ])
-        .arg(&out)
+        .args(args)
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
@@ -70,19 +69,30 @@ fn live_run_streams_to_websocket() {
         "sec-websocket-protocol",
         HeaderValue::from_static("foxglove.sdk.v1"),
     );
-    let (mut ws, response) = tungstenite::client(request, stream).expect("handshake");
+    let (ws, response) = tungstenite::client(request, stream).expect("handshake");
     assert_eq!(
         response.headers()["sec-websocket-protocol"],
         "foxglove.sdk.v1"
     );
+    Live { child, stderr, ws }
+}
 
+/// What a client saw: the server info, the advertised channels, the transforms of `/tf`.
+struct Seen {
+    server_info: Option<Value>,
+    channels: Vec<Value>,
+    transforms: Vec<FrameTransform>,
+}
+
+/// Subscribe to `/tf` once it is advertised and read until `n` transforms have come.
+fn read_transforms(ws: &mut tungstenite::WebSocket<TcpStream>, n: usize) -> Seen {
     let deadline = Instant::now() + Duration::from_secs(120);
     let mut server_info = None;
     let mut channels: Vec<Value> = Vec::new();
     let mut subscribed_tf = None;
     let mut transforms: Vec<FrameTransform> = Vec::new();
     let mut retries = 0;
-    while transforms.len() < 16 {
+    while transforms.len() < n {
         assert!(
             Instant::now() < deadline,
             "no transforms within the deadline"
@@ -135,6 +145,38 @@ fn live_run_streams_to_websocket() {
             subscribed_tf = Some(id);
         }
     }
+    Seen {
+        server_info,
+        channels,
+        transforms,
+    }
+}
+
+#[test]
+fn live_run_streams_to_websocket() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let args = [
+        "run",
+        "--tiny",
+        "--live",
+        "--live-port",
+        "0",
+        "--quiet",
+        "--out",
+    ];
+    let mut args: Vec<&std::ffi::OsStr> = args.iter().map(std::ffi::OsStr::new).collect();
+    args.push(out.as_os_str());
+    let Live {
+        mut child,
+        mut stderr,
+        mut ws,
+    } = start_live(&args);
+    let Seen {
+        server_info,
+        channels,
+        transforms,
+    } = read_transforms(&mut ws, 16);
     let info = server_info.expect("serverInfo first");
     assert!(info["name"].as_str().unwrap().starts_with("smcd"));
     let by_topic = |t: &str| {
@@ -195,4 +237,58 @@ fn live_run_streams_to_websocket() {
     assert!(status.success(), "smcd run --live failed: {rest}");
     assert!(out.join("run.mcap").exists());
     assert!(out.join("control.json").exists());
+}
+
+/// `smcd ant eval --live` (random actions, leg 2 crippled, no file): the episode's frame
+/// on `/tf` at multiples of the control step, its channels advertised with their schemas.
+#[test]
+fn live_ant_eval_streams_to_websocket() {
+    let args = [
+        "ant",
+        "eval",
+        "--planner",
+        "random",
+        "--episodes",
+        "1",
+        "--steps",
+        "60",
+        "--cripple",
+        "2",
+        "--live",
+        "--live-port",
+        "0",
+        "--quiet",
+    ];
+    let args: Vec<&std::ffi::OsStr> = args.iter().map(std::ffi::OsStr::new).collect();
+    let Live {
+        mut child,
+        mut stderr,
+        mut ws,
+    } = start_live(&args);
+    // Steps go out at the pace of simulated time (3 s for 60 steps): a client connecting at
+    // once sees most of them.
+    let seen = read_transforms(&mut ws, 10);
+    for tf in &seen.transforms {
+        assert_eq!(tf.parent_frame_id, "world");
+        assert_eq!(tf.child_frame_id, "ant/episode_0");
+        assert_eq!(tf.timestamp.unwrap().total_nanos() % 50_000_000, 0);
+    }
+    for (topic, schema, encoding) in [
+        ("/ant/episode_0/scene", "foxglove.SceneUpdate", "protobuf"),
+        ("/ant/episode_0/command", "smcd.Command", "json"),
+        ("/ant/episode_0/reward", "smcd.Reward", "json"),
+    ] {
+        let ch = seen
+            .channels
+            .iter()
+            .find(|c| c["topic"] == topic)
+            .unwrap_or_else(|| panic!("{topic} not advertised"));
+        assert_eq!(ch["schemaName"], schema, "{topic}");
+        assert_eq!(ch["encoding"], encoding, "{topic}");
+    }
+    drop(ws);
+    let status = child.wait().unwrap();
+    let mut rest = String::new();
+    std::io::Read::read_to_string(&mut stderr, &mut rest).unwrap();
+    assert!(status.success(), "smcd ant eval --live failed: {rest}");
 }

@@ -1,18 +1,26 @@
 //! `smcd ant collect|train|eval`: the quadruped of appendix C. `collect` writes
 //! random-action transitions, `train` the dynamics model (smcd-mlp/1 safetensors carrying
 //! its standardisation), `eval` runs episodes of model-predictive control and prints the
-//! mean ± std return and the mean forward speed.
+//! mean ± std return and the mean forward speed; with `--mcap FILE` (or `--live`) it logs
+//! the episodes in 3D ([`robot_log`](crate::robot_log)).
+
+use std::path::Path;
 
 use anyhow::{Context, Result};
+use serde::Serialize;
 use serde_json::json;
 use smcd_core::MaskedMlp;
 use smcd_sim::ant::{
-    AntDataset, CollectConfig, DynamicsConfig, EvalConfig, PlannerKind, evaluate, open_loop_error,
-    train_dynamics,
+    AntDataset, CONTROL_DT_S, CollectConfig, DynamicsConfig, EvalConfig, EvalStep, Leg,
+    PlannerKind, evaluate_observed, open_loop_error, train_dynamics,
 };
 
 use crate::cli::{AntArgs, AntCollectArgs, AntCommand, AntEvalArgs, AntTrainArgs};
+use crate::mcap_log::{LiveServer, McapLog};
 use crate::progress::{Reporter, with_threads};
+use crate::results::ConfigRecord;
+use crate::robot_log::{ant_bodies, ant_command_names, ant_episode, ant_episode_writer, ant_poses};
+use crate::scene_log::{EpisodeWriter, StepFrame};
 
 /// Run `smcd ant …`.
 pub fn run(args: &AntArgs) -> Result<()> {
@@ -124,6 +132,87 @@ fn train(args: &AntTrainArgs) -> Result<()> {
     Ok(())
 }
 
+/// The metadata record of `smcd ant eval`'s log.
+#[derive(Debug, Serialize)]
+struct EvalLogRecord<'a> {
+    /// `"ant eval"`.
+    command: &'static str,
+    /// The dynamics model (none for `--planner random`).
+    model: Option<&'a Path>,
+    /// The evaluation's settings.
+    eval: &'a EvalConfig,
+}
+
+impl ConfigRecord for EvalLogRecord<'_> {
+    fn seed(&self) -> u64 {
+        self.eval.seed
+    }
+    fn control_task(&self) -> Option<(f64, f64)> {
+        None
+    }
+}
+
+/// Writes an evaluation's episodes to a log as they run: episode e under
+/// `/ant/episode_<e>`, placed e ground widths along `-y`, its steps logged from
+/// `e · steps · dt` on (so the episodes play one after another), each step the robot after
+/// it with the commands it applied and its reward.
+struct EvalLog<'a> {
+    log: &'a McapLog,
+    cripple: Option<Leg>,
+    steps_per_episode: usize,
+    writer: Option<(usize, EpisodeWriter<'a>)>,
+    /// The first error: later steps are not logged, and [`EvalLog::finish`] returns it.
+    error: Option<anyhow::Error>,
+}
+
+impl<'a> EvalLog<'a> {
+    fn new(log: &'a McapLog, config: &EvalConfig) -> Self {
+        EvalLog {
+            log,
+            cripple: config.cripple,
+            steps_per_episode: config.steps,
+            writer: None,
+            error: None,
+        }
+    }
+
+    fn step(&mut self, s: &EvalStep<'_>) {
+        if self.error.is_none()
+            && let Err(e) = self.try_step(s)
+        {
+            self.error = Some(e);
+        }
+    }
+
+    fn try_step(&mut self, s: &EvalStep<'_>) -> Result<()> {
+        let geoms = s.env.geoms();
+        let writer = match &mut self.writer {
+            Some((e, w)) if *e == s.episode => w,
+            slot => {
+                let episode = ant_episode(
+                    &format!("episode {}", s.episode),
+                    CONTROL_DT_S,
+                    ant_bodies(&geoms, self.cripple),
+                    ant_command_names(),
+                );
+                let start_s = (s.episode * self.steps_per_episode) as f64 * CONTROL_DT_S;
+                let w = ant_episode_writer(self.log, episode, s.episode)?.starting_at(start_s);
+                &mut slot.insert((s.episode, w)).1
+            }
+        };
+        writer.step(&StepFrame {
+            poses: ant_poses(&geoms),
+            command: s.env.last_commands().map(f64::from).to_vec(),
+            reward: Some(s.reward),
+            ..Default::default()
+        })
+    }
+
+    fn finish(self) -> Result<()> {
+        self.error.map_or(Ok(()), Err)
+    }
+}
+
 fn eval(args: &AntEvalArgs) -> Result<()> {
     let reporter = Reporter::new(args.common.quiet);
     let model = if args.planner == PlannerKind::Random {
@@ -142,26 +231,56 @@ fn eval(args: &AntEvalArgs) -> Result<()> {
         horizon: args.horizon,
         cripple: args.cripple,
     };
+    // Started before the work, so a viewer can connect before the first step.
+    let live = LiveServer::start(&args.live)?;
+    let log = if args.mcap.is_some() || live.is_some() {
+        let record = EvalLogRecord {
+            command: "ant eval",
+            model: model.is_some().then_some(args.model.as_path()),
+            eval: &config,
+        };
+        Some(McapLog::create(
+            args.mcap.as_deref(),
+            &record,
+            live.as_ref(),
+        )?)
+    } else {
+        None
+    };
     let result = with_threads(args.common.threads, || {
         let mut stage: Option<crate::progress::Stage> = None;
         let mut current = usize::MAX;
-        let result = evaluate(model.as_ref(), &config, &mut |e, t| {
-            if e != current {
-                if let Some(s) = stage.take() {
-                    s.finish("episode done");
+        let mut eval_log = log.as_ref().map(|l| EvalLog::new(l, &config));
+        let result = evaluate_observed(model.as_ref(), &config, &mut |s| {
+            if s.episode != current {
+                if let Some(st) = stage.take() {
+                    st.finish("episode done");
                 }
-                stage = Some(reporter.bar(&format!("episode {}", e + 1), args.steps as u64));
-                current = e;
+                stage =
+                    Some(reporter.bar(&format!("episode {}", s.episode + 1), args.steps as u64));
+                current = s.episode;
             }
-            if let Some(s) = &stage {
-                s.bar().set_position(t as u64);
+            if let Some(st) = &stage {
+                st.bar().set_position(s.step as u64 + 1);
+            }
+            if let Some(l) = &mut eval_log {
+                l.step(s);
             }
         })?;
-        if let Some(s) = stage.take() {
-            s.finish("episode done");
+        if let Some(st) = stage.take() {
+            st.finish("episode done");
+        }
+        if let Some(l) = eval_log {
+            l.finish()?;
         }
         Ok(result)
     })?;
+    if let Some(log) = log {
+        log.finish()?;
+    }
+    if let Some(live) = live {
+        live.stop();
+    }
     if args.json {
         println!("{}", serde_json::to_string(&result)?);
         return Ok(());

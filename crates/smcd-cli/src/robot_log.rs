@@ -48,6 +48,8 @@ const PLATFORM_RGBA: [f64; 4] = [0.20, 0.45, 0.75, 1.0];
 const DRONE_RGBA: [f64; 4] = [0.15, 0.15, 0.15, 1.0];
 const FRONT_ROTOR_RGBA: [f64; 4] = [0.85, 0.20, 0.15, 0.8];
 const BACK_ROTOR_RGBA: [f64; 4] = [0.55, 0.55, 0.55, 0.8];
+/// Colours of the drone's trail by phase code (approach blue, descent orange).
+const PHASE_RGBA: [[f64; 4]; 2] = [[0.12, 0.47, 0.71, 0.9], [1.0, 0.50, 0.05, 0.9]];
 /// Ground beyond the landing's extent (m).
 const DRONE_GROUND_MARGIN_M: f64 = 3.0;
 
@@ -298,6 +300,7 @@ pub fn drone_episode(name: &str, landing: &DroneLanding) -> Result<EpisodeFrames
             let c = landing.command(k);
             StepFrame {
                 poses: vec![Pose::from_f32([p[0], p[1], p[2]], [p[3], p[4], p[5], p[6]])],
+                trail_rgba: Some(PHASE_RGBA[usize::from(landing.phase[k].code())]),
                 note: format!(
                     "{who}\n{}  thr {:+.2} roll {:+.2} pitch {:+.2} yaw {:+.2}",
                     landing.phase[k].name(),
@@ -764,6 +767,7 @@ mod tests {
                     } else {
                         Vec::new()
                     },
+                    trail_rgba: None,
                     note: String::new(),
                 })
                 .collect()

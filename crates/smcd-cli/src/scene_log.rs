@@ -216,6 +216,9 @@ pub struct StepFrame {
     /// A predicted path of the tracked point (a planner's predicted torso positions) in
     /// the episode's frame; empty for none.
     pub predicted_path_m: Vec<[f64; 3]>,
+    /// The colour of the trail's point at this step (the drone's trail shows the phase);
+    /// `None`: the episode's colour.
+    pub trail_rgba: Option<[f64; 4]>,
     /// More text for the step's label in the 3D view (its own lines may follow a `\n`);
     /// empty for none.
     pub note: String,
@@ -449,16 +452,22 @@ fn line_strip(points: Vec<Point3>, thickness_m: f64, rgba: [f64; 4]) -> LinePrim
     }
 }
 
-/// `points` thinned evenly to at most `max` (the last kept).
-fn thinned(points: &[[f64; 3]], max: usize) -> Vec<Point3> {
-    let stride = points.len().div_ceil(max.max(2) - 1).max(1);
-    let mut out: Vec<Point3> = points.iter().step_by(stride).map(|&p| point3(p)).collect();
-    if let Some(&last) = points.last()
-        && !(points.len() - 1).is_multiple_of(stride)
-    {
-        out.push(point3(last));
+/// The indices of `len` points thinned evenly to at most `max` (the last kept).
+fn thinned_indices(len: usize, max: usize) -> Vec<usize> {
+    let stride = len.div_ceil(max.max(2) - 1).max(1);
+    let mut out: Vec<usize> = (0..len).step_by(stride).collect();
+    if len > 0 && !(len - 1).is_multiple_of(stride) {
+        out.push(len - 1);
     }
     out
+}
+
+/// `points` thinned evenly to at most `max` (the last kept).
+fn thinned(points: &[[f64; 3]], max: usize) -> Vec<Point3> {
+    thinned_indices(points.len(), max)
+        .into_iter()
+        .map(|i| point3(points[i]))
+        .collect()
 }
 
 /// The channel `<root>/<name>`, made when first used (so a channel appears only with
@@ -489,6 +498,8 @@ pub struct EpisodeWriter<'a> {
     start_s: f64,
     next_step: usize,
     trail_m: Vec<[f64; 3]>,
+    /// Per trail point, its colour if its step gave one.
+    trail_rgba: Vec<Option<[f64; 4]>>,
     return_sum: f64,
 }
 
@@ -538,6 +549,7 @@ impl<'a> EpisodeWriter<'a> {
             start_s: 0.0,
             next_step: 0,
             trail_m: Vec::new(),
+            trail_rgba: Vec::new(),
             return_sum: 0.0,
         })
     }
@@ -644,12 +656,17 @@ impl<'a> EpisodeWriter<'a> {
         let mut trail = entity("trail");
         if let Some(p) = tracked {
             self.trail_m.push(p);
+            self.trail_rgba.push(frame.trail_rgba);
             if self.trail_m.len() >= 2 {
-                trail.lines.push(line_strip(
-                    thinned(&self.trail_m, MAX_TRAIL_POINTS),
-                    0.02,
-                    [self.rgb[0], self.rgb[1], self.rgb[2], 0.8],
-                ));
+                let own = [self.rgb[0], self.rgb[1], self.rgb[2], 0.8];
+                let mut line = line_strip(thinned(&self.trail_m, MAX_TRAIL_POINTS), 0.02, own);
+                if self.trail_rgba.iter().any(Option::is_some) {
+                    line.colors = thinned_indices(self.trail_m.len(), MAX_TRAIL_POINTS)
+                        .into_iter()
+                        .map(|i| color(self.trail_rgba[i].unwrap_or(own)))
+                        .collect();
+                }
+                trail.lines.push(line);
             }
             let (episode, step, time_s) = channel_head();
             self.position
@@ -918,6 +935,7 @@ mod tests {
                         filter: None,
                         phase: Some(if k < 2 { "approach" } else { "descent" }.into()),
                         predicted_path_m: vec![[0.0; 3], [1.0, 1.0, 1.0]],
+                        trail_rgba: (k == 1).then_some([1.0, 0.0, 0.0, 1.0]),
                         note: String::new(),
                     }
                 })
@@ -981,8 +999,13 @@ mod tests {
         assert_eq!(bodies.spheres.len(), 2);
         let top = bodies.spheres[1].pose.unwrap().position.unwrap();
         assert!(close([top.x, top.y, top.z], [1.5, 0.0, 1.3]));
-        // The trail has the four points so far; the prediction is drawn.
-        assert_eq!(scene.entities[1].lines[0].points.len(), 4);
+        // The trail has the four points so far, step 1's in its own colour; the
+        // prediction is drawn.
+        let trail = &scene.entities[1].lines[0];
+        assert_eq!(trail.points.len(), 4);
+        let reds: Vec<f64> = trail.colors.iter().map(|c| c.r).collect();
+        let own = palette(2)[0];
+        assert_eq!(reds, [own, 1.0, own, own]);
         assert_eq!(scene.entities[2].lines[0].points.len(), 2);
         // Frames side by side: the two episodes' extents do not overlap.
         let tf: Vec<FrameTransform> = topics["/tf"]

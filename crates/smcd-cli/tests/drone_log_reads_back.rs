@@ -243,6 +243,16 @@ fn drone_log_reads_back() {
                     let n = trail.points.len();
                     if k < 399 {
                         assert_eq!(n, k + 1, "trail of step {k}");
+                        // Coloured by phase: a point has the first one's colour iff it has
+                        // its phase.
+                        assert_eq!(trail.colors.len(), n);
+                        for (j, c) in trail.colors.iter().enumerate() {
+                            assert_eq!(
+                                c == &trail.colors[0],
+                                view.phase[j] == view.phase[0],
+                                "trail colour of step {j}"
+                            );
+                        }
                     } else {
                         assert!(n <= 401, "trail of step {k}: {n} points");
                     }
@@ -266,6 +276,10 @@ fn drone_log_reads_back() {
         let switches = ph.windows(2).filter(|w| w[0] != w[1]).count();
         assert_eq!(phase_changes[i], switches, "landing {i}");
     }
+    assert!(
+        phase_changes.iter().any(|&c| c > 0),
+        "some landing switches phase (so the trail's colours are tested)"
+    );
 
     // The metadata record carries the study's configuration.
     let meta = mcap::read::metadata(&bytes, &summary.metadata_indexes[0]).unwrap();

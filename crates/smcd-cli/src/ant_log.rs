@@ -5,15 +5,14 @@
 //! planner's predicted torso path at every step.
 
 use anyhow::Result;
-use smcd_sim::ant::body::{Geom, GeomShape};
 use smcd_sim::ant::experiment::{Cell, ExperimentConfig, StepRecord};
-use smcd_sim::ant::{ACTION_DIM, CONTROL_DT_S, Leg};
+use smcd_sim::ant::{CONTROL_DT_S, Leg};
 use smcd_sim::methods::LabelStyle;
 
 use crate::mcap_log::McapLog;
 use crate::results::ConfigRecord;
-use crate::robot_log::{ant_body, ant_episode, write_ant_episodes};
-use crate::scene_log::{Body, EpisodeFrames, FilterStats, Pose, Shape, StepFrame};
+use crate::robot_log::{ant_bodies, ant_command_names, ant_episode, ant_poses, write_ant_episodes};
+use crate::scene_log::{EpisodeFrames, FilterStats, StepFrame};
 
 /// A recorded episode: its cell, its crippled leg and its steps.
 pub struct RecordedEpisode {
@@ -34,52 +33,9 @@ impl ConfigRecord for ExperimentConfig {
     }
 }
 
-fn shape(g: &Geom) -> Shape {
-    match g.shape {
-        GeomShape::Sphere { radius_m } => Shape::Sphere {
-            radius_m: f64::from(radius_m),
-        },
-        GeomShape::Capsule {
-            radius_m,
-            half_length_m,
-        } => Shape::Capsule {
-            radius_m: f64::from(radius_m),
-            half_length_m: f64::from(half_length_m),
-        },
-    }
-}
-
-/// The robot's shapes as bodies, the crippled leg's red.
-fn bodies(geoms: &[Geom], cripple: Option<Leg>) -> Vec<Body> {
-    geoms
-        .iter()
-        .map(|g| {
-            let crippled = cripple.is_some() && g.link.leg() == cripple;
-            ant_body(g.name, shape(g), crippled)
-        })
-        .collect()
-}
-
-/// Names of the eight commands: the motor's index and its leg.
-fn command_names() -> Vec<String> {
-    (0..ACTION_DIM)
-        .map(|i| {
-            let leg = Leg::ALL
-                .into_iter()
-                .find(|l| l.action_indices().contains(&i))
-                .expect("every motor belongs to a leg");
-            format!("{i} ({leg})")
-        })
-        .collect()
-}
-
 fn frame(r: &StepRecord, n_particles: usize) -> StepFrame {
     StepFrame {
-        poses: r
-            .geoms
-            .iter()
-            .map(|g| Pose::from_f32(g.position_m, g.rotation_xyzw))
-            .collect(),
+        poses: ant_poses(&r.geoms),
         command: r.commands.iter().map(|&c| f64::from(c)).collect(),
         reward: Some(r.reward),
         filter: r
@@ -97,6 +53,7 @@ fn frame(r: &StepRecord, n_particles: usize) -> StepFrame {
             .map(|p| p.map(f64::from))
             .collect(),
         note: format!("plan {:.1} ms, adapt {:.2} ms", r.plan_ms, r.adapt_ms),
+        trail_rgba: None,
     }
 }
 
@@ -119,8 +76,8 @@ pub fn write_experiment(
                 episode: ant_episode(
                     &name,
                     CONTROL_DT_S,
-                    bodies(&e.steps[0].geoms, e.cripple),
-                    command_names(),
+                    ant_bodies(&e.steps[0].geoms, e.cripple),
+                    ant_command_names(),
                 ),
                 steps: e
                     .steps

@@ -28,12 +28,12 @@ mod recording;
 mod results;
 #[expect(
     dead_code,
-    reason = "the 3D logs of the drone and ant commands to come; exercised by their unit tests"
+    reason = "DroneLanding::from_flight and is_empty: used by the unit tests only"
 )]
 mod robot_log;
 #[expect(
     dead_code,
-    reason = "the rigid-body episodes of the drone and ant commands to come (the arm's log uses its scene helpers); exercised by its unit tests"
+    reason = "EpisodeWriter::frame_id: used by the unit tests only"
 )]
 mod scene_log;
 mod setup;

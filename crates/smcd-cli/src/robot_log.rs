@@ -18,6 +18,8 @@ use anyhow::{Result, ensure};
 use foxglove::Channel;
 use schemars::JsonSchema;
 use serde::Serialize;
+use smcd_sim::ant::body::{Geom, GeomShape};
+use smcd_sim::ant::{ACTION_DIM, Leg};
 use smcd_sim::drone::{
     COMMAND_DIM, COMMAND_NAMES, Command, DroneDataset, EnvConfig, Flight, Phase, Platform,
     SkillClass, Split, Strategy, TrajectoryInfo, TrajectoryView,
@@ -46,6 +48,8 @@ const PLATFORM_RGBA: [f64; 4] = [0.20, 0.45, 0.75, 1.0];
 const DRONE_RGBA: [f64; 4] = [0.15, 0.15, 0.15, 1.0];
 const FRONT_ROTOR_RGBA: [f64; 4] = [0.85, 0.20, 0.15, 0.8];
 const BACK_ROTOR_RGBA: [f64; 4] = [0.55, 0.55, 0.55, 0.8];
+/// Colours of the drone's trail by phase code (approach blue, descent orange).
+const PHASE_RGBA: [[f64; 4]; 2] = [[0.12, 0.47, 0.71, 0.9], [1.0, 0.50, 0.05, 0.9]];
 /// Ground beyond the landing's extent (m).
 const DRONE_GROUND_MARGIN_M: f64 = 3.0;
 
@@ -296,6 +300,7 @@ pub fn drone_episode(name: &str, landing: &DroneLanding) -> Result<EpisodeFrames
             let c = landing.command(k);
             StepFrame {
                 poses: vec![Pose::from_f32([p[0], p[1], p[2]], [p[3], p[4], p[5], p[6]])],
+                trail_rgba: Some(PHASE_RGBA[usize::from(landing.phase[k].code())]),
                 note: format!(
                     "{who}\n{}  thr {:+.2} roll {:+.2} pitch {:+.2} yaw {:+.2}",
                     landing.phase[k].name(),
@@ -448,6 +453,73 @@ pub fn write_drone_landings(log: &McapLog, landings: &[DroneLanding]) -> Result<
 /// `AntEnv::geoms()` gives them), red if it belongs to the crippled leg.
 pub fn ant_body(name: &str, shape: Shape, crippled: bool) -> Body {
     Body::single(name, shape, if crippled { CRIPPLED_RGBA } else { ANT_RGBA })
+}
+
+/// Whether shape `i` of [`AntEnv::geoms`](smcd_sim::ant::AntEnv::geoms) belongs to `leg`:
+/// after the torso sphere come each leg's aux, thigh and shin capsules, in
+/// [`Leg::ALL`] order.
+fn geom_of_leg(i: usize, leg: Leg) -> bool {
+    i > 0 && (i - 1) / 3 == leg.index()
+}
+
+/// The quadruped as drawn: one body per collision shape of
+/// [`AntEnv::geoms`](smcd_sim::ant::AntEnv::geoms) (in its order, the torso first), the
+/// crippled leg's aux, thigh and shin in red.
+pub fn ant_bodies(geoms: &[Geom], cripple: Option<Leg>) -> Vec<Body> {
+    geoms
+        .iter()
+        .enumerate()
+        .map(|(i, g)| {
+            let shape = match g.shape {
+                GeomShape::Sphere { radius_m } => Shape::Sphere {
+                    radius_m: f64::from(radius_m),
+                },
+                GeomShape::Capsule {
+                    radius_m,
+                    half_length_m,
+                } => Shape::Capsule {
+                    radius_m: f64::from(radius_m),
+                    half_length_m: f64::from(half_length_m),
+                },
+            };
+            ant_body(
+                g.name,
+                shape,
+                cripple.is_some_and(|leg| geom_of_leg(i, leg)),
+            )
+        })
+        .collect()
+}
+
+/// The world poses of the shapes of [`ant_bodies`], for [`StepFrame::poses`] (exact).
+pub fn ant_poses(geoms: &[Geom]) -> Vec<Pose> {
+    geoms
+        .iter()
+        .map(|g| Pose::from_f32(g.position_m, g.rotation_xyzw))
+        .collect()
+}
+
+/// Names of the quadruped's eight commands in action order: `hip_<leg>` and
+/// `ankle_<leg>` by [`Leg::index`] (as its shapes are named `thigh_<leg>`, `shin_<leg>`).
+pub fn ant_command_names() -> Vec<String> {
+    (0..ACTION_DIM)
+        .map(|i| {
+            Leg::ALL
+                .iter()
+                .find_map(|leg| {
+                    let [hip, ankle] = leg.action_indices();
+                    let joint = if i == hip {
+                        "hip"
+                    } else if i == ankle {
+                        "ankle"
+                    } else {
+                        return None;
+                    };
+                    Some(format!("{joint}_{}", leg.index()))
+                })
+                .unwrap_or_else(|| format!("u{i}"))
+        })
+        .collect()
 }
 
 /// An episode of the quadruped under adaptation method `method`: `bodies` (from
@@ -695,6 +767,7 @@ mod tests {
                     } else {
                         Vec::new()
                     },
+                    trail_rgba: None,
                     note: String::new(),
                 })
                 .collect()

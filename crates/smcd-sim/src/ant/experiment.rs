@@ -170,7 +170,8 @@ impl ExperimentConfig {
         cells
     }
 
-    fn validate(&self) -> Result<()> {
+    /// Check the settings (what [`run_experiment`] checks first).
+    pub fn validate(&self) -> Result<()> {
         let invalid = |name, reason: String| Err(Error::InvalidArgument { name, reason });
         if self.episodes == 0 || self.steps == 0 || self.horizon == 0 {
             return invalid(

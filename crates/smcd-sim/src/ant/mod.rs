@@ -68,7 +68,7 @@ pub use env::{AntConfig, AntEnv, AntState, Step};
 pub use experiment::{
     Cell, CellResult, ExperimentConfig, ExperimentResult, Setting, run_experiment, tune_on_holdout,
 };
-pub use mpc::{EvalConfig, EvalResult, PlannerKind, evaluate};
+pub use mpc::{EvalConfig, EvalResult, EvalStep, PlannerKind, evaluate, evaluate_observed};
 pub use observation::{OBS_DIM, forward_reward};
 
 use std::fmt;

@@ -222,6 +222,15 @@ pub struct BenchArgs {
     /// `../shared/bench/plan_peer.py` instead of filter steps.
     #[arg(long, value_name = "PLANNER", conflicts_with_all = ["workload", "weights"])]
     pub plan: Option<String>,
+    /// Arithmetic of `--plan`'s matrix products: `f32`, or `bf16` (AVX-512 BF16 with f32
+    /// accumulation; an error on a CPU without it).
+    #[arg(
+        long,
+        default_value = "f32",
+        value_name = "f32|bf16",
+        requires = "plan"
+    )]
+    pub precision: String,
     /// Timed planning calls of `--plan` (after one warm-up call); the median is reported.
     #[arg(long, default_value_t = 5)]
     pub calls: usize,

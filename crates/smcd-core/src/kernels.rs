@@ -10,6 +10,9 @@ use faer::{Accum, MatMut, MatRef, Par};
 
 use crate::team::{Threads, chunks_mut, for_each_chunk_mut};
 
+#[cfg(target_arch = "x86_64")]
+pub(crate) mod bf16;
+
 /// `0/1` as f32 for every bit of a byte, least significant bit first.
 static BYTE_BITS: [[f32; 8]; 256] = {
     let mut t = [[0.0f32; 8]; 256];

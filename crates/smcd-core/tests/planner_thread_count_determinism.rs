@@ -1,13 +1,13 @@
 //! Three planning calls through a model rollout under a shared real-valued mask give
 //! bit-identical solutions on rayon pools of 1, 2 and 8 threads, for each planner, with
 //! the population split into several chunks, and with one chunk whose products are split
-//! into blocks of output columns.
+//! into blocks of output columns; in f32 and, where the CPU has AVX-512 BF16, in bf16.
 
 mod common;
 
 use common::{normals, random_model};
 use smcd_core::plan::{
-    ActionBounds, LinearDeltaReward, Method, ModelRollout, PlanScratch, Planner,
+    ActionBounds, LinearDeltaReward, Method, ModelRollout, PlanScratch, Planner, Precision,
 };
 use smcd_core::rng::Rng;
 use smcd_core::{Activation, Mask, MaskSpec};
@@ -15,7 +15,13 @@ use smcd_core::{Activation, Mask, MaskSpec};
 const S: usize = 6;
 const A: usize = 3;
 
-fn run(threads: usize, method: Method, chunk: usize, split: usize) -> Vec<u32> {
+fn run(
+    threads: usize,
+    method: Method,
+    chunk: usize,
+    split: usize,
+    precision: Precision,
+) -> Vec<u32> {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
@@ -38,6 +44,8 @@ fn run(threads: usize, method: Method, chunk: usize, split: usize) -> Vec<u32> {
             let objective = ModelRollout::new(&model, Mask::Shared(&mask), &state, &reward)
                 .unwrap()
                 .with_product_split(split)
+                .unwrap()
+                .with_precision(precision)
                 .unwrap();
             let action = planner.plan(&objective, &mut scratch).unwrap().to_vec();
             bits.extend(planner.solution().iter().map(|v| v.to_bits()));
@@ -51,20 +59,28 @@ fn run(threads: usize, method: Method, chunk: usize, split: usize) -> Vec<u32> {
 }
 
 fn check(method: Method) {
+    let mut precisions = vec![Precision::F32];
+    if Precision::bf16_available() {
+        precisions.push(Precision::Bf16);
+    } else {
+        eprintln!("this CPU has no AVX-512 BF16: f32 only");
+    }
     // Several chunks of candidates; one chunk with its products split in three.
-    for (chunk, split) in [(48, 1), (1000, 3)] {
-        let one = run(1, method.clone(), chunk, split);
-        let what = format!("{method}, chunks of {chunk}, products split in {split}");
-        assert_eq!(
-            one,
-            run(2, method.clone(), chunk, split),
-            "{what}: 1 vs 2 threads"
-        );
-        assert_eq!(
-            one,
-            run(8, method.clone(), chunk, split),
-            "{what}: 1 vs 8 threads"
-        );
+    for p in precisions {
+        for (chunk, split) in [(48, 1), (1000, 3)] {
+            let one = run(1, method.clone(), chunk, split, p);
+            let what = format!("{method} {p}, chunks of {chunk}, products split in {split}");
+            assert_eq!(
+                one,
+                run(2, method.clone(), chunk, split, p),
+                "{what}: 1 vs 2 threads"
+            );
+            assert_eq!(
+                one,
+                run(8, method.clone(), chunk, split, p),
+                "{what}: 1 vs 8 threads"
+            );
+        }
     }
 }
 

@@ -351,6 +351,7 @@ fn run_plan(args: &BenchArgs, planner: &str, threads: usize) -> Result<()> {
     let workload = PeerWorkload {
         calls: args.calls,
         seed: args.seed,
+        precision: args.precision.parse()?,
         ..Default::default()
     };
     let pool = rayon::ThreadPoolBuilder::new()
@@ -362,8 +363,9 @@ fn run_plan(args: &BenchArgs, planner: &str, threads: usize) -> Result<()> {
         return Ok(());
     }
     println!(
-        "smcd bench --plan {}  population={} iterations={} horizon={} state={} action={} {} x {} threads={threads} calls={}",
+        "smcd bench --plan {}  precision={} population={} iterations={} horizon={} state={} action={} {} x {} threads={threads} calls={}",
         report.method,
+        workload.precision,
         report.population,
         report.iterations,
         workload.horizon,

@@ -10,7 +10,7 @@ use super::bounds::ActionBounds;
 use super::objective::PlanScratch;
 use super::planner::{Method, Planner};
 use super::reward::LinearDeltaReward;
-use super::rollout::{Epilogue, ModelRollout, Products, layer_product};
+use super::rollout::{Bf16Products, Epilogue, ModelRollout, Precision, Products, layer_product};
 use super::setting;
 use crate::error::Result;
 use crate::mlp::{Activation, Layer, Mask, MaskSpec, MaskedMlp};
@@ -40,6 +40,16 @@ pub struct PeerWorkload {
     /// Blocks of output columns each product is split into, run on rayon's threads
     /// ([`ModelRollout::with_product_split`]).
     pub product_split: usize,
+    /// The arithmetic of the products ([`ModelRollout::with_precision`]).
+    #[serde(serialize_with = "precision_name")]
+    pub precision: Precision,
+}
+
+fn precision_name<S: serde::Serializer>(
+    p: &Precision,
+    s: S,
+) -> std::result::Result<S::Ok, S::Error> {
+    s.serialize_str(p.name())
 }
 
 impl Default for PeerWorkload {
@@ -59,6 +69,7 @@ impl Default for PeerWorkload {
             chunk_size: 1000,
             gemm_threads: 0,
             product_split: 2,
+            precision: Precision::F32,
         }
     }
 }
@@ -182,7 +193,8 @@ pub fn bench_plan(method: Method, workload: &PeerWorkload) -> Result<PlanBench> 
     let products = workload.products();
     let objective = ModelRollout::new(&model, Mask::Eval, &state, &reward)?
         .with_gemm_par(products.par)
-        .with_product_split(products.split)?;
+        .with_product_split(products.split)?
+        .with_precision(workload.precision)?;
     let mut scratch = PlanScratch::default();
     planner.plan(&objective, &mut scratch)?;
     let mut plan_ms = Vec::with_capacity(workload.calls);
@@ -197,15 +209,31 @@ pub fn bench_plan(method: Method, workload: &PeerWorkload) -> Result<PlanBench> 
     let sizes: Vec<usize> = (0..n_chunks)
         .map(|c| (c + 1) * b / n_chunks - c * b / n_chunks)
         .collect();
-    let mut buffers: Vec<GemmBuffers> =
-        sizes.iter().map(|&n| GemmBuffers::new(&model, n)).collect();
     let steps = method.iterations() * workload.horizon;
-    products_call(&model, &mut buffers, steps, products);
     let mut gemm_ms = Vec::with_capacity(workload.calls);
-    for _ in 0..workload.calls {
-        let t = Instant::now();
-        products_call(&model, &mut buffers, steps, products);
-        gemm_ms.push(t.elapsed().as_secs_f64() * 1e3);
+    match workload.precision {
+        Precision::F32 => {
+            let mut buffers: Vec<GemmBuffers> =
+                sizes.iter().map(|&n| GemmBuffers::new(&model, n)).collect();
+            products_call(&model, &mut buffers, steps, products);
+            for _ in 0..workload.calls {
+                let t = Instant::now();
+                products_call(&model, &mut buffers, steps, products);
+                gemm_ms.push(t.elapsed().as_secs_f64() * 1e3);
+            }
+        }
+        Precision::Bf16 => {
+            let mut buffers = sizes
+                .iter()
+                .map(|&n| Bf16Products::new(&model, n))
+                .collect::<Result<Vec<_>>>()?;
+            bf16_products_call(&mut buffers, steps, products);
+            for _ in 0..workload.calls {
+                let t = Instant::now();
+                bf16_products_call(&mut buffers, steps, products);
+                gemm_ms.push(t.elapsed().as_secs_f64() * 1e3);
+            }
+        }
     }
     Ok(PlanBench {
         method: method.name().into(),
@@ -286,4 +314,27 @@ fn products_call(model: &MaskedMlp, buffers: &mut [GemmBuffers], steps: usize, p
         }
     }
     split(model, buffers, steps, par);
+}
+
+/// [`products_call`] on the bf16 products: `steps` forward passes of every chunk through
+/// the packed layers (the first layer in f32 on all its inputs), their epilogues fused.
+fn bf16_products_call(buffers: &mut [Bf16Products], steps: usize, par: Products) {
+    if buffers.len() == 1 {
+        for _ in 0..steps {
+            buffers[0].forward(par);
+        }
+        return;
+    }
+    let mid = buffers.len() / 2;
+    let (b0, b1) = buffers.split_at_mut(mid);
+    #[cfg(feature = "parallel")]
+    rayon::join(
+        || bf16_products_call(b0, steps, par),
+        || bf16_products_call(b1, steps, par),
+    );
+    #[cfg(not(feature = "parallel"))]
+    {
+        bf16_products_call(b0, steps, par);
+        bf16_products_call(b1, steps, par);
+    }
 }

@@ -13,12 +13,18 @@
 //! starts from the same state, so the state part of the first layer is one
 //! matrix-vector product shared by all of them.
 
+use std::fmt;
+use std::str::FromStr;
+use std::sync::Arc;
+
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 
 use super::objective::Objective;
 use super::reward::{Reward, Transitions};
 use crate::error::{Error, Result, check_finite_f32, check_len, shape};
+#[cfg(target_arch = "x86_64")]
+use crate::kernels::bf16;
 use crate::kernels::grow;
 use crate::mlp::{Activation, Mask, MaskedMlp};
 
@@ -40,7 +46,92 @@ pub struct RolloutScratch {
     /// The input in the network's units (`n × (S + A)`, column-major), for a model with
     /// a standardisation; at its start, the standardised step-0 state.
     net_input: Vec<f32>,
+    /// The working memory of the bf16 products.
+    bf16: Bf16Scratch,
 }
+
+/// The bf16 products' working memory: row-major activations, the last layer's row-major
+/// f32 output, and the per-rollout epilogue vectors padded to whole panels.
+#[derive(Debug, Default, Clone)]
+struct Bf16Scratch {
+    /// Two `n × width` bf16 activations (row-major, rows padded to whole panels),
+    /// alternating between layers.
+    act: [Vec<u16>; 2],
+    /// `n × S` (row-major, padded): the last layer's output plus its bias.
+    out: Vec<f32>,
+    /// The hidden units' multipliers, each layer padded to whole panels with zeros.
+    scales: Vec<f32>,
+    /// The first layer's bias for the shared step-0 state, padded.
+    shared0: Vec<f32>,
+}
+
+/// The arithmetic of a rollout's matrix products.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum Precision {
+    /// f32 products (faer), the default.
+    #[default]
+    F32,
+    /// The hidden and output layers' products on bf16 weights and activations with f32
+    /// accumulation (AVX-512 BF16's `vdpbf16ps`); the first layer (state and action
+    /// inputs), the biases, the activations' sums and the state stay f32. The weights are
+    /// rounded to bf16 once, when the precision is set; each layer's output is rounded
+    /// once, as the next layer's input. Needs a CPU with AVX-512 BF16 and a ReLU model
+    /// of at least two layers.
+    Bf16,
+}
+
+impl Precision {
+    /// `f32` or `bf16` (what [`Precision::from_str`] parses).
+    pub fn name(self) -> &'static str {
+        match self {
+            Precision::F32 => "f32",
+            Precision::Bf16 => "bf16",
+        }
+    }
+
+    /// Whether this CPU runs the bf16 products.
+    pub fn bf16_available() -> bool {
+        #[cfg(target_arch = "x86_64")]
+        return crate::kernels::bf16::available();
+        #[cfg(not(target_arch = "x86_64"))]
+        false
+    }
+}
+
+impl fmt::Display for Precision {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for Precision {
+    type Err = Error;
+
+    /// `f32` or `bf16`.
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "f32" => Ok(Precision::F32),
+            "bf16" => Ok(Precision::Bf16),
+            other => Err(Error::InvalidArgument {
+                name: "precision",
+                reason: format!("unknown precision {other:?} (expected f32 or bf16)"),
+            }),
+        }
+    }
+}
+
+/// A model's weights packed for the bf16 products: the first layer in f32 panels, the
+/// others in bf16 panels.
+#[cfg(target_arch = "x86_64")]
+#[derive(Debug)]
+struct PackedMlp {
+    first: bf16::PackedF32,
+    rest: Vec<bf16::PackedBf16>,
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+#[derive(Debug)]
+struct PackedMlp;
 
 /// The planning objective of a learned dynamics model: the return of each candidate
 /// action sequence rolled out from `state` through `model` under `mask` ([`Mask::Eval`],
@@ -73,13 +164,15 @@ pub struct RolloutScratch {
 /// assert!(action[0] > 0.5, "{action:?}"); // push forward
 /// # Ok::<(), smcd_core::Error>(())
 /// ```
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub struct ModelRollout<'a, R> {
     model: &'a MaskedMlp,
     mask: Mask<'a>,
     state: &'a [f32],
     reward: &'a R,
     products: Products,
+    /// The packed weights under [`Precision::Bf16`].
+    packed: Option<Arc<PackedMlp>>,
 }
 
 /// How the rollout runs each layer's matrix product: with `par` threads inside faer, and
@@ -147,7 +240,29 @@ impl<'a, R: Reward> ModelRollout<'a, R> {
             state,
             reward,
             products: Products::default(),
+            packed: None,
         })
+    }
+
+    /// Run the products in `precision` (default [`Precision::F32`]). [`Precision::Bf16`]
+    /// packs the weights to bf16 here, once for every evaluation of this objective; it
+    /// fails, naming what is missing, on a CPU without AVX-512 BF16 or for a model that
+    /// is not a ReLU network of at least two layers.
+    pub fn with_precision(mut self, precision: Precision) -> Result<Self> {
+        self.packed = match precision {
+            Precision::F32 => None,
+            Precision::Bf16 => Some(Arc::new(pack_bf16(self.model)?)),
+        };
+        Ok(self)
+    }
+
+    /// The arithmetic of the products.
+    pub fn precision(&self) -> Precision {
+        if self.packed.is_some() {
+            Precision::Bf16
+        } else {
+            Precision::F32
+        }
     }
 
     /// Run each matrix product with `par` inside faer (default `Par::Seq`: the planner
@@ -226,6 +341,7 @@ impl<'a, R: Reward> ModelRollout<'a, R> {
             self.model,
             self.mask,
             self.products,
+            self.packed.as_deref(),
             self.state,
             actions,
             1,
@@ -258,6 +374,7 @@ impl<R: Reward> Objective for ModelRollout<'_, R> {
             self.model,
             self.mask,
             self.products,
+            self.packed.as_deref(),
             self.state,
             actions,
             n,
@@ -275,6 +392,7 @@ fn rollout(
     model: &MaskedMlp,
     mask: Mask<'_>,
     products: Products,
+    packed: Option<&PackedMlp>,
     state: &[f32],
     actions: &[f32],
     n: usize,
@@ -305,6 +423,9 @@ fn rollout(
             shared_first_layer(model, net_state, &mut scratch.shared0);
         }
     }
+    if packed.is_some() {
+        pad_panels(model, &scratch.scales, &scratch.shared0, &mut scratch.bf16);
+    }
     // Step 0's input: the shared state and the first actions.
     {
         let x0 = &mut scratch.x[0][..n * w];
@@ -326,11 +447,14 @@ fn rollout(
         predict_delta(
             model,
             products,
+            packed,
             &scratch.scales,
-            if t == 0 { Some(&scratch.shared0) } else { None },
+            t == 0,
+            &scratch.shared0,
             &cur[..n * w],
             n,
             &mut scratch.h,
+            &mut scratch.bf16,
             &mut scratch.net_input,
             delta,
         );
@@ -423,11 +547,14 @@ fn shared_first_layer(model: &MaskedMlp, state: &[f32], out: &mut Vec<f32>) {
 fn predict_delta(
     model: &MaskedMlp,
     products: Products,
+    packed: Option<&PackedMlp>,
     scales: &[f32],
-    shared0: Option<&[f32]>,
+    step0: bool,
+    shared0: &[f32],
     input: &[f32],
     n: usize,
     hidden: &mut [Vec<f32>; 2],
+    bf16_scratch: &mut Bf16Scratch,
     net_input: &mut Vec<f32>,
     delta: &mut [f32],
 ) {
@@ -448,7 +575,15 @@ fn predict_delta(
             &net_input[..input.len()]
         }
     };
-    predict_network_delta(model, products, scales, shared0, input, n, hidden, delta);
+    match packed {
+        None => {
+            let shared0 = if step0 { Some(shared0) } else { None };
+            predict_network_delta(model, products, scales, shared0, input, n, hidden, delta)
+        }
+        Some(packed) => {
+            predict_network_delta_bf16(packed, products, step0, input, n, bf16_scratch, delta)
+        }
+    }
     if let Some(st) = model.standardization() {
         for ((col, &m), &sd) in delta
             .chunks_exact_mut(n)
@@ -619,5 +754,187 @@ fn bias_act_scale_columns(z: &mut [f32], n: usize, bias: &[f32], scale: &[f32], 
                 }
             }
         }
+    }
+}
+
+/// The weights of `model` packed for [`Precision::Bf16`], or why it cannot run there.
+fn pack_bf16(model: &MaskedMlp) -> Result<PackedMlp> {
+    if !Precision::bf16_available() {
+        return Err(Error::InvalidArgument {
+            name: "precision",
+            reason: "bf16 needs a CPU with AVX-512F, AVX-512BW and AVX-512 BF16 \
+                     (avx512_bf16 in /proc/cpuinfo); this one has not: use f32"
+                .into(),
+        });
+    }
+    if model.activation() != Activation::Relu || model.layers().len() < 2 {
+        return Err(Error::InvalidArgument {
+            name: "precision",
+            reason: format!(
+                "bf16 runs ReLU networks of at least two layers, not {:?} with {} layer(s)",
+                model.activation(),
+                model.layers().len()
+            ),
+        });
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        let layers = model.layers();
+        let l0 = &layers[0];
+        Ok(PackedMlp {
+            first: bf16::PackedF32::new(l0.weight(), l0.bias(), l0.n_out(), l0.n_in()),
+            rest: layers[1..]
+                .iter()
+                .map(|l| bf16::PackedBf16::new(l.weight(), l.bias(), l.n_out(), l.n_in()))
+                .collect(),
+        })
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    Ok(PackedMlp)
+}
+
+/// The per-rollout epilogue vectors of the bf16 products, padded to whole panels: the
+/// hidden units' multipliers (zero in the padding) and the step-0 first-layer bias.
+fn pad_panels(model: &MaskedMlp, scales: &[f32], shared0: &[f32], out: &mut Bf16Scratch) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let layers = model.layers();
+        let hidden = &layers[..layers.len() - 1];
+        let total: usize = hidden
+            .iter()
+            .map(|l| bf16::panels(l.n_out()) * bf16::NR)
+            .sum();
+        out.scales.clear();
+        out.scales.resize(total, 0.0);
+        let (mut src, mut dst) = (0, 0);
+        for l in hidden {
+            out.scales[dst..dst + l.n_out()].copy_from_slice(&scales[src..src + l.n_out()]);
+            src += l.n_out();
+            dst += bf16::panels(l.n_out()) * bf16::NR;
+        }
+        let n0 = layers[0].n_out();
+        out.shared0.clear();
+        out.shared0.resize(bf16::panels(n0) * bf16::NR, 0.0);
+        out.shared0[..n0].copy_from_slice(&shared0[..n0]);
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (model, scales, shared0, out);
+}
+
+/// [`predict_network_delta`] on the bf16 products ([`Precision::Bf16`]); at `step0`,
+/// every row's state is the step-0 state whose first-layer output is in the padded
+/// `scratch.shared0`.
+#[allow(clippy::too_many_arguments)]
+fn predict_network_delta_bf16(
+    packed: &PackedMlp,
+    products: Products,
+    step0: bool,
+    input: &[f32],
+    n: usize,
+    scratch: &mut Bf16Scratch,
+    delta: &mut [f32],
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use bf16::{NR, panels};
+        let split = products.split;
+        let first = &packed.first;
+        let widest = packed
+            .rest
+            .iter()
+            .map(|l| l.input_stride())
+            .max()
+            .unwrap_or(0);
+        // Rows rounded up to the AMX kernel's blocks, which compute and drop the extra.
+        let rows = n.div_ceil(bf16::AMX_ROWS) * bf16::AMX_ROWS;
+        grow(&mut scratch.act[0], rows * widest);
+        grow(&mut scratch.act[1], rows * widest);
+        let (a0, a1) = scratch.act.split_at_mut(1);
+        let (mut src, mut dst) = (&mut a0[0], &mut a1[0]);
+        let s = packed.rest.last().map_or(0, |l| l.n_out);
+        let (k0, bias0) = if step0 {
+            (s, &scratch.shared0[..])
+        } else {
+            (0, &first.bias[..])
+        };
+        let mut off = 0;
+        let p0 = panels(first.n_out) * NR;
+        // SAFETY: `pack_bf16` checked the CPU; the buffers hold `n` rows of every width.
+        unsafe {
+            bf16::first_layer(
+                first,
+                k0,
+                input,
+                n,
+                bias0,
+                &scratch.scales[..p0],
+                src,
+                p0,
+                split,
+            );
+        }
+        off += p0;
+        let (hidden, last) = packed.rest.split_at(packed.rest.len() - 1);
+        for layer in hidden {
+            let p = panels(layer.n_out) * NR;
+            // SAFETY: as above.
+            unsafe {
+                bf16::hidden_layer(layer, src, n, &scratch.scales[off..off + p], dst, p, split);
+            }
+            off += p;
+            std::mem::swap(&mut src, &mut dst);
+        }
+        let last = &last[0];
+        let ld = panels(last.n_out) * NR;
+        grow(&mut scratch.out, n * ld);
+        // SAFETY: as above.
+        unsafe { bf16::last_layer(last, src, n, &mut scratch.out, ld, split) };
+        for (j, col) in delta.chunks_exact_mut(n).enumerate() {
+            for (i, d) in col.iter_mut().enumerate() {
+                *d = scratch.out[i * ld + j];
+            }
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (packed, products, step0, input, n, scratch, delta);
+}
+
+/// The bf16 products of one batch alone, for the benchmark: a forward pass of `n` rows
+/// through the packed layers, every layer's epilogue fused as in a rollout.
+pub(crate) struct Bf16Products {
+    packed: PackedMlp,
+    scratch: Bf16Scratch,
+    input: Vec<f32>,
+    delta: Vec<f32>,
+    n: usize,
+}
+
+impl Bf16Products {
+    pub(crate) fn new(model: &MaskedMlp, n: usize) -> Result<Self> {
+        let packed = pack_bf16(model)?;
+        let mut scratch = Bf16Scratch::default();
+        let mut scales = Vec::new();
+        unit_scales(model, Mask::Eval, &mut scales);
+        let shared0 = vec![0.0f32; model.layers()[0].n_out()];
+        pad_panels(model, &scales, &shared0, &mut scratch);
+        Ok(Bf16Products {
+            packed,
+            scratch,
+            input: vec![0.01f32; n * model.n_in()],
+            delta: vec![0.0f32; n * model.n_out()],
+            n,
+        })
+    }
+
+    pub(crate) fn forward(&mut self, products: Products) {
+        predict_network_delta_bf16(
+            &self.packed,
+            products,
+            false,
+            &self.input,
+            self.n,
+            &mut self.scratch,
+            &mut self.delta,
+        );
     }
 }

@@ -168,6 +168,10 @@ pub struct AntEvalArgs {
     /// Cripple this leg (0-3 or front-left, front-right, back-left, back-right).
     #[arg(long)]
     pub cripple: Option<smcd_sim::ant::Leg>,
+    /// Arithmetic of the planner's model rollouts: `f32`, or `bf16` (AVX-512 BF16 / AMX
+    /// with f32 accumulation; an error on a CPU without it).
+    #[arg(long, default_value = "f32", value_name = "f32|bf16")]
+    pub precision: String,
     /// Print the result as JSON.
     #[arg(long)]
     pub json: bool,

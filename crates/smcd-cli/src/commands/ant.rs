@@ -141,6 +141,7 @@ fn eval(args: &AntEvalArgs) -> Result<()> {
         seed: args.common.seed,
         horizon: args.horizon,
         cripple: args.cripple,
+        precision: args.precision.parse()?,
     };
     let result = with_threads(args.common.threads, || {
         let mut stage: Option<crate::progress::Stage> = None;

@@ -41,15 +41,7 @@ pub struct PeerWorkload {
     /// ([`ModelRollout::with_product_split`]).
     pub product_split: usize,
     /// The arithmetic of the products ([`ModelRollout::with_precision`]).
-    #[serde(serialize_with = "precision_name")]
     pub precision: Precision,
-}
-
-fn precision_name<S: serde::Serializer>(
-    p: &Precision,
-    s: S,
-) -> std::result::Result<S::Ok, S::Error> {
-    s.serialize_str(p.name())
 }
 
 impl Default for PeerWorkload {

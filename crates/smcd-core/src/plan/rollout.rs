@@ -66,7 +66,8 @@ struct Bf16Scratch {
 }
 
 /// The arithmetic of a rollout's matrix products.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum Precision {
     /// f32 products (faer), the default.
     #[default]

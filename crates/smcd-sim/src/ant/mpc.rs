@@ -7,7 +7,7 @@ use std::str::FromStr;
 
 use serde::{Deserialize, Serialize};
 use smcd_core::plan::{
-    ActionBounds, LinearDeltaReward, Method, ModelRollout, PlanScratch, Planner,
+    ActionBounds, LinearDeltaReward, Method, ModelRollout, PlanScratch, Planner, Precision,
 };
 use smcd_core::{Error, Mask, MaskedMlp, Result};
 
@@ -94,6 +94,9 @@ pub struct EvalConfig {
     pub horizon: usize,
     /// The crippled leg, or `None`.
     pub cripple: Option<Leg>,
+    /// The arithmetic of the planner's model rollouts.
+    #[serde(default)]
+    pub precision: Precision,
 }
 
 impl Default for EvalConfig {
@@ -105,6 +108,7 @@ impl Default for EvalConfig {
             seed: 0,
             horizon: 30,
             cripple: None,
+            precision: Precision::F32,
         }
     }
 }
@@ -205,7 +209,8 @@ pub fn evaluate(
             let action: [f32; ACTION_DIM] = match (&mut planner, planned) {
                 (Some(p), Some(model)) => {
                     let start = std::time::Instant::now();
-                    let objective = ModelRollout::new(model, Mask::Eval, &obs, &reward)?;
+                    let objective = ModelRollout::new(model, Mask::Eval, &obs, &reward)?
+                        .with_precision(config.precision)?;
                     let a = p.plan(&objective, &mut scratch)?;
                     plan_ms.push(start.elapsed().as_secs_f64() * 1e3);
                     std::array::from_fn(|d| a[d])

@@ -41,6 +41,12 @@
 //! candidate)`, chunks and blocks depend only on the settings, and the ranking breaks ties
 //! by candidate index, so the result is bit-identical for any thread count.
 //!
+//! ## Precision
+//! The rollout's products are f32 by default; [`ModelRollout::with_precision`] with
+//! [`Precision::Bf16`] runs them on bf16 weights and activations with f32 sums (AMX or
+//! AVX-512 BF16), about three times faster on the quadruped-sized model where AMX is
+//! available.
+//!
 //! ## When not to use it
 //! These are sampling planners for a few hundred candidates through a small dense model
 //! on the CPU; they do not differentiate through the model (no gradient-based trajectory

@@ -77,7 +77,10 @@ pub enum Precision {
     /// inputs), the biases, the activations' sums and the state stay f32. The weights are
     /// rounded to bf16 once, when the precision is set; each layer's output is rounded
     /// once, as the next layer's input. Needs a CPU with AVX-512 BF16 and a ReLU model
-    /// of at least two layers.
+    /// of at least two layers. The products run on AMX tiles where the CPU and the OS
+    /// offer them (unless the environment variable `SMCD_NO_AMX` is set), else on
+    /// AVX-512 BF16; the two sum in different orders, so their results differ by
+    /// rounding, each deterministic for any thread count.
     Bf16,
 }
 

@@ -1,7 +1,8 @@
 //! The bf16 rollout (`Precision::Bf16`) gives the returns and states of a naive rollout
 //! that rounds what the bf16 products round (the weights of every layer after the first
 //! and every hidden layer's output, to the nearest bf16) and computes the rest in f64; it
-//! stays within a stated distance of the f32 rollout; it is bit-identical for any split
+//! predicts one sequence's states as the emulation does; it stays within a stated
+//! distance of the f32 rollout; it is bit-identical for any split
 //! of the products and any thread count; and it refuses models it does not run.
 
 mod common;
@@ -99,6 +100,7 @@ fn check(model: &MaskedMlp, mask: Mask<'_>, seed: u64) {
     };
     let weights = [1.0, 0.0, -0.5, 0.0, 2.0, 0.0, 0.3];
     let mut want = Vec::new();
+    let mut want_final = Vec::new();
     for i in 0..N {
         let mut s: Vec<f64> = s0.iter().map(|&v| f64::from(v)).collect();
         let mut r = 0.0;
@@ -116,6 +118,7 @@ fn check(model: &MaskedMlp, mask: Mask<'_>, seed: u64) {
             }
         }
         want.push(r);
+        want_final.push(s);
     }
     let got = returns(model, mask, Precision::Bf16, 1, &s0, &actions);
     let f32_returns = returns(model, mask, Precision::F32, 1, &s0, &actions);
@@ -133,6 +136,29 @@ fn check(model: &MaskedMlp, mask: Mask<'_>, seed: u64) {
     // bf16 against f32: each rounding is 2^-9 relative; through two rounded layers and
     // six steps the returns stay within 3 % of their largest magnitude.
     assert!(worst_f32 <= 0.03, "bf16 vs f32: {worst_f32} of the scale");
+    // One candidate at a time: the last predicted state of a few sequences.
+    let reward = LinearDeltaReward::coordinate(S, 0, 1.0, 0.0).unwrap();
+    let one = ModelRollout::new(model, mask, &s0, &reward)
+        .unwrap()
+        .with_precision(Precision::Bf16)
+        .unwrap();
+    let mut scratch = RolloutScratch::default();
+    for i in [0, N / 2, N - 1] {
+        let mut states = vec![0.0f32; (H + 1) * S];
+        one.predict_states_into(
+            &actions[i * H * A..(i + 1) * H * A],
+            &mut states,
+            &mut scratch,
+        )
+        .unwrap();
+        let sc = want_final[i].iter().fold(1.0f64, |m, v| m.max(v.abs()));
+        for (j, (g, w)) in states[H * S..].iter().zip(&want_final[i]).enumerate() {
+            assert!(
+                (f64::from(*g) - w).abs() <= 1e-3 * sc,
+                "candidate {i}, final state {j}: bf16 {g} vs emulated {w}"
+            );
+        }
+    }
     for split in [2, 3] {
         let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
         assert_eq!(

@@ -245,6 +245,10 @@ pub struct AntEvalArgs {
     /// Live view of the episodes' channels.
     #[command(flatten)]
     pub live: LiveArgs,
+    /// Arithmetic of the planner's model rollouts: `f32`, or `bf16` (AVX-512 BF16 / AMX
+    /// with f32 accumulation; an error on a CPU without it).
+    #[arg(long, default_value = "f32", value_name = "f32|bf16")]
+    pub precision: String,
     /// Print the result as JSON.
     #[arg(long)]
     pub json: bool,
@@ -299,6 +303,15 @@ pub struct BenchArgs {
     /// `../shared/bench/plan_peer.py` instead of filter steps.
     #[arg(long, value_name = "PLANNER", conflicts_with_all = ["workload", "weights"])]
     pub plan: Option<String>,
+    /// Arithmetic of `--plan`'s matrix products: `f32`, or `bf16` (AVX-512 BF16 with f32
+    /// accumulation; an error on a CPU without it).
+    #[arg(
+        long,
+        default_value = "f32",
+        value_name = "f32|bf16",
+        requires = "plan"
+    )]
+    pub precision: String,
     /// Timed planning calls of `--plan` (after one warm-up call); the median is reported.
     #[arg(long, default_value_t = 5)]
     pub calls: usize,

@@ -26,6 +26,7 @@ fn the_observer_sees_every_step() {
         seed: 11,
         horizon: 5,
         cripple: Some(Leg::BackLeft),
+        ..EvalConfig::default()
     };
     let mut seen: Vec<Seen> = Vec::new();
     let result = evaluate_observed(None, &config, &mut |s| {

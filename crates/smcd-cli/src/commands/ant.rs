@@ -231,6 +231,7 @@ fn eval(args: &AntEvalArgs) -> Result<()> {
         seed: args.common.seed,
         horizon: args.horizon,
         cripple: args.cripple,
+        precision: args.precision.parse()?,
     };
     // Started before the work, so a viewer can connect before the first step.
     let live = LiveServer::start(&args.live)?;

@@ -180,7 +180,10 @@ def test_experiment_bad_settings_are_precise():
     with pytest.raises(smcd.InvalidParameterError, match='profile: expected "default" or "paper"'):
         ant.experiment_config("huge")
     net = smcd.MaskedMlp(
-        [np.zeros((8, 49)), np.zeros((41, 8))], [np.zeros(8), np.zeros(41)], dropout=0.5
+        [np.zeros((8, 49)), np.zeros((41, 8))],
+        [np.zeros(8), np.zeros(41)],
+        dropout=0.5,
+        mask_layers="last",
     )
     with pytest.raises(smcd.SmcdError, match="episodes, steps and horizon must be at least 1"):
         ant.run_experiment(net, ant.experiment_config(steps=0))

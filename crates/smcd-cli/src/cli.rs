@@ -144,6 +144,10 @@ pub struct AntRunArgs {
     /// SMCD's particles.
     #[arg(long, default_value_t = 100)]
     pub particles: usize,
+    /// Arithmetic of the planners' rollouts: `f32`, or `bf16` (AVX-512 BF16 / AMX with f32
+    /// sums; an error on a CPU without it).
+    #[arg(long, default_value = "f32", value_name = "f32|bf16")]
+    pub precision: String,
     /// Use these SMCD / GD settings instead of choosing them on held-out data:
     /// `sigma,flip_prob,lr`.
     #[arg(long, value_delimiter = ',', num_args = 3)]

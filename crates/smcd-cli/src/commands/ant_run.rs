@@ -95,6 +95,7 @@ pub fn run(args: &AntRunArgs) -> Result<()> {
         config.horizon = h;
     }
     config.adaptation.filter.n_particles = args.particles;
+    config.precision = args.precision.parse()?;
     config.validate()?;
     let key = ModelKey {
         collect: collect.clone(),

@@ -24,7 +24,9 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
-use smcd_core::plan::{ActionBounds, ModelRollout, PlanScratch, Planner, RolloutScratch};
+use smcd_core::plan::{
+    ActionBounds, ModelRollout, PlanScratch, Planner, Precision, RolloutScratch,
+};
 use smcd_core::{Adapter, Error, FilterConfig, GdConfig, MaskedMlp, PredictMode, Result, SigmaObs};
 
 use super::body::{Geom, N_GEOMS};
@@ -123,6 +125,10 @@ pub struct ExperimentConfig {
     pub seed: u64,
     /// SMCD's filter and GD's settings (the filter's seed is mixed with each episode's).
     pub adaptation: AdaptationConfig,
+    /// Arithmetic of the planner's rollouts (`bf16` packs the adapter's current weights
+    /// at every control step).
+    #[serde(default)]
+    pub precision: Precision,
 }
 
 impl Default for ExperimentConfig {
@@ -138,6 +144,7 @@ impl Default for ExperimentConfig {
             horizon: 10,
             seed: 0,
             adaptation: default_adaptation(),
+            precision: Precision::F32,
         }
     }
 }
@@ -317,7 +324,8 @@ pub fn run_episode(
         let view = adapter
             .model_view()
             .expect("None, GD and SMCD (MMSE) adapters have a model view");
-        let objective = ModelRollout::new(view.model, view.mask, &obs, &reward)?;
+        let objective = ModelRollout::new(view.model, view.mask, &obs, &reward)?
+            .with_precision(config.precision)?;
         let action: [f32; ACTION_DIM] = {
             let a = planner.plan(&objective, &mut scratch)?;
             std::array::from_fn(|d| a[d])

@@ -4,7 +4,10 @@
 //! observed, standardised units; SMCD's log evidence), beside the intact robot's held-out
 //! episodes.
 //!
-//! `cargo run --release -p smcd-sim --features parallel --example ant_adaptation_on_crippled_data -- MODEL [EPISODES]`
+//! `cargo run --release -p smcd-sim --features parallel --example ant_adaptation_on_crippled_data -- MODEL [EPISODES [mmse|binarized|mixture]]`
+//!
+//! The last argument is what SMCD predicts with (default `mmse`, the mask the planners
+//! use; `mixture` averages the particles' predictions, which no single-mask rollout can).
 
 use std::sync::Arc;
 
@@ -14,10 +17,15 @@ use smcd_sim::ant::{AntConfig, CollectConfig, Leg, collect, tune_on_holdout};
 
 fn main() -> smcd_core::Result<()> {
     let mut args = std::env::args().skip(1);
-    let path = args.next().expect("usage: MODEL [EPISODES]");
+    let path = args
+        .next()
+        .expect("usage: MODEL [EPISODES [mmse|binarized|mixture]]");
     let episodes: usize = args.next().map_or(8, |s| s.parse().expect("EPISODES"));
     let model = Arc::new(MaskedMlp::load(&path)?);
-    let base = default_adaptation();
+    let mut base = default_adaptation();
+    if let Some(mode) = args.next() {
+        base.predict_mode = mode.parse()?;
+    }
     let settings: Vec<Option<Leg>> = std::iter::once(None).chain(Leg::ALL.map(Some)).collect();
     for cripple in settings {
         let data = collect(

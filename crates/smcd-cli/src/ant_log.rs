@@ -33,7 +33,9 @@ impl ConfigRecord for ExperimentConfig {
     }
 }
 
-fn frame(r: &StepRecord, n_particles: usize) -> StepFrame {
+/// One step as a frame; the label names the crippled leg (wall times stay out of the log,
+/// so a run's file depends only on its settings).
+fn frame(r: &StepRecord, n_particles: usize, cripple: Option<Leg>) -> StepFrame {
     StepFrame {
         poses: ant_poses(&r.geoms),
         command: r.commands.iter().map(|&c| f64::from(c)).collect(),
@@ -52,7 +54,7 @@ fn frame(r: &StepRecord, n_particles: usize) -> StepFrame {
             .iter()
             .map(|p| p.map(f64::from))
             .collect(),
-        note: format!("plan {:.1} ms, adapt {:.2} ms", r.plan_ms, r.adapt_ms),
+        note: cripple.map_or_else(String::new, |leg| format!("leg {leg} crippled")),
         trail_rgba: None,
     }
 }
@@ -82,7 +84,7 @@ pub fn write_experiment(
                 steps: e
                     .steps
                     .iter()
-                    .map(|r| frame(r, config.adaptation.filter.n_particles))
+                    .map(|r| frame(r, config.adaptation.filter.n_particles, e.cripple))
                     .collect(),
             }
         })

@@ -1,7 +1,8 @@
 //! `smcd ant run` on a tiny configuration: ant.json holds the 18 cells with the keys the
 //! issue names, the figure and ant.mcap are written (three crippled episodes, one per
 //! adaptation, in 3D with the filter's statistics on SMCD's), a second run reuses the
-//! data, model and tuning and gives the same numbers, and bad flags are one-line errors.
+//! data, model and tuning and gives the same numbers and the same ant.mcap, and bad flags
+//! are one-line errors.
 
 mod common;
 
@@ -125,8 +126,13 @@ fn ant_run_writes_every_output_and_reuses_its_cache() {
     );
     assert_eq!(filter_msgs, 3, "{topics:?}");
 
-    // A second run reuses everything and reproduces the numbers.
+    // A second run reuses everything and reproduces the numbers and the log.
     let (again, stderr) = run(dir.path());
+    let bytes_again = std::fs::read(dir.path().join("ant.mcap")).unwrap();
+    assert!(
+        bytes_again == bytes,
+        "ant.mcap differs between two runs of the same settings"
+    );
     assert!(stderr.contains("reusing"), "{stderr}");
     assert!(
         stderr.contains("data.safetensors") && stderr.contains("model.safetensors"),

@@ -150,7 +150,7 @@ pub struct AntRunArgs {
     pub precision: String,
     /// Use these SMCD / GD settings instead of choosing them on held-out data:
     /// `sigma,flip_prob,lr`.
-    #[arg(long, value_delimiter = ',', num_args = 3)]
+    #[arg(long, value_delimiter = ',', value_name = "SIGMA,FLIP_PROB,LR")]
     pub fixed: Option<Vec<f64>>,
     /// Image formats (comma-separated).
     #[arg(long, value_enum, value_delimiter = ',', default_value = "svg,png")]

@@ -149,6 +149,35 @@ fn ant_run_writes_every_output_and_reuses_its_cache() {
     assert_eq!(returns(&again), returns(&doc));
 }
 
+#[test]
+fn ant_run_fixed_settings_skip_the_tuning() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut args = vec![
+        "ant",
+        "run",
+        "--out",
+        dir.path().to_str().unwrap(),
+        "--json",
+    ];
+    args.extend(TINY);
+    args.extend([
+        "--fixed",
+        "0.75,0.01,0.002",
+        "--planners",
+        "rs",
+        "--format",
+        "svg",
+    ]);
+    let doc: serde_json::Value = serde_json::from_str(&common::smcd_ok(&args)).unwrap();
+    assert!(doc["config"]["tune"].is_null(), "{}", doc["config"]["tune"]);
+    let adaptation = &doc["config"]["experiment"]["adaptation"];
+    assert_eq!(adaptation["filter"]["sigma_obs"], 0.75);
+    assert_eq!(adaptation["filter"]["flip_prob"], 0.01);
+    assert_eq!(adaptation["gd"]["lr"].as_f64().unwrap() as f32, 0.002f32);
+    assert_eq!(doc["results"].as_array().unwrap().len(), 6);
+    assert!(dir.path().join("ant.svg").exists() && !dir.path().join("ant.png").exists());
+}
+
 /// Run `smcd` expecting a failure whose stderr is one line; returns it.
 fn one_line_error(args: &[&str]) -> String {
     let out = common::smcd(args);
@@ -167,6 +196,13 @@ fn ant_run_bad_flags_are_one_line_errors() {
     let err = one_line_error(&["ant", "run", "--out", out, "--transitions", "100"]);
     assert!(
         err.contains("--transitions 100 is fewer than one episode of 250 steps"),
+        "{err}"
+    );
+    let err = one_line_error(&["ant", "run", "--out", out, "--fixed", "0,0.01,1e-3"]);
+    assert!(err.contains("--fixed 0,0.01,0.001: needs σ > 0"), "{err}");
+    let err = one_line_error(&["ant", "run", "--out", out, "--fixed", "0.5,0.01"]);
+    assert!(
+        err.contains("--fixed takes three values, SIGMA,FLIP_PROB,LR; got 2"),
         "{err}"
     );
     let err = one_line_error(&["ant", "run", "--out", out, "--adapt", "magic"]);

@@ -96,6 +96,27 @@ pub fn run(args: &AntRunArgs) -> Result<()> {
     }
     config.adaptation.filter.n_particles = args.particles;
     config.precision = args.precision.parse()?;
+    if let Some(v) = &args.fixed {
+        let &[sigma, q, lr] = v.as_slice() else {
+            bail!(
+                "--fixed takes three values, SIGMA,FLIP_PROB,LR; got {}",
+                v.len()
+            );
+        };
+        let ok = sigma.is_finite()
+            && sigma > 0.0
+            && (0.0..=1.0).contains(&q)
+            && lr.is_finite()
+            && lr > 0.0;
+        if !ok {
+            bail!(
+                "--fixed {sigma},{q},{lr}: needs σ > 0, a flip probability in [0, 1] and a learning rate > 0"
+            );
+        }
+        config.adaptation.filter.sigma_obs = SigmaObs::Scalar(sigma);
+        config.adaptation.filter.flip_prob = q;
+        config.adaptation.gd.lr = lr as f32;
+    }
     config.validate()?;
     let key = ModelKey {
         collect: collect.clone(),
@@ -109,13 +130,7 @@ pub fn run(args: &AntRunArgs) -> Result<()> {
         let (model, info) = model(&args.out, &key, &data, &reporter)?;
         let model = Arc::new(model);
         let tune = match &args.fixed {
-            Some(v) => {
-                let (sigma, q, lr) = (v[0], v[1], v[2] as f32);
-                config.adaptation.filter.sigma_obs = SigmaObs::Scalar(sigma);
-                config.adaptation.filter.flip_prob = q;
-                config.adaptation.gd.lr = lr;
-                None
-            }
+            Some(_) => None,
             None => {
                 let tune = tune(
                     &args.out,

@@ -454,6 +454,10 @@ enum Figure<'a> {
     Control(&'a ControlOutput),
     Lookahead(&'a PredictOutput),
     Heatmap(&'a Heatmaps),
+    DroneLookahead(&'a DroneOutput),
+    DroneInterpret(&'a DroneOutput),
+    LinkMasks(&'a InterpretOutput),
+    Ant(&'a smcd_sim::ant::ExperimentResult),
 }
 
 fn draw_on<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, fig: Figure<'_>) -> Result<()> {
@@ -461,6 +465,10 @@ fn draw_on<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, fig: Figure<'_>) ->
         Figure::Control(o) => control_figure(root, o),
         Figure::Lookahead(o) => lookahead_figure(root, o),
         Figure::Heatmap(h) => heatmap_figure(root, h),
+        Figure::DroneLookahead(o) => drone_lookahead_figure(root, o),
+        Figure::DroneInterpret(o) => drone_interpret_figure(root, o),
+        Figure::LinkMasks(o) => link_masks_figure(root, o),
+        Figure::Ant(o) => ant_figure(root, o),
     }
 }
 
@@ -797,57 +805,6 @@ fn link_masks_figure<DB: DrawingBackend>(
     Ok(())
 }
 
-/// The figures of the drone study and the A.5 study.
-#[derive(Debug, Clone, Copy)]
-enum StudyFigure<'a> {
-    DroneLookahead(&'a DroneOutput),
-    DroneInterpret(&'a DroneOutput),
-    LinkMasks(&'a InterpretOutput),
-    Ant(&'a smcd_sim::ant::ExperimentResult),
-}
-
-fn draw_study_on<DB: DrawingBackend>(
-    root: DrawingArea<DB, Shift>,
-    fig: StudyFigure<'_>,
-) -> Result<()> {
-    match fig {
-        StudyFigure::DroneLookahead(o) => drone_lookahead_figure(root, o),
-        StudyFigure::DroneInterpret(o) => drone_interpret_figure(root, o),
-        StudyFigure::LinkMasks(o) => link_masks_figure(root, o),
-        StudyFigure::Ant(o) => ant_figure(root, o),
-    }
-}
-
-fn save_study_figure(
-    fig: StudyFigure<'_>,
-    stem: &Path,
-    formats: &[ImageFormat],
-    size: (u32, u32),
-) -> Result<Vec<PathBuf>> {
-    register_font()?;
-    let mut written = Vec::new();
-    for &f in formats {
-        let mut path = stem.as_os_str().to_owned();
-        path.push(".");
-        path.push(extension(f));
-        let path = PathBuf::from(path);
-        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-        }
-        match f {
-            ImageFormat::Svg => {
-                draw_study_on(SVGBackend::new(&path, size).into_drawing_area(), fig)
-            }
-            ImageFormat::Png => {
-                draw_study_on(BitMapBackend::new(&path, size).into_drawing_area(), fig)
-            }
-        }
-        .with_context(|| format!("writing {}", path.display()))?;
-        written.push(path);
-    }
-    Ok(written)
-}
-
 /// The drone look-ahead figure as `<stem>.svg` / `<stem>.png`.
 pub fn save_drone_lookahead(
     out: &DroneOutput,
@@ -856,7 +813,7 @@ pub fn save_drone_lookahead(
 ) -> Result<Vec<PathBuf>> {
     let (bs, _) = out.axes();
     let w = (460 * bs.len().max(1) as u32).max(1300) + 220;
-    save_study_figure(StudyFigure::DroneLookahead(out), stem, formats, (w, 1150))
+    save_figure(Figure::DroneLookahead(out), stem, formats, (w, 1150))
 }
 
 /// The drone interpretation figure as `<stem>.svg` / `<stem>.png`.
@@ -865,12 +822,7 @@ pub fn save_drone_interpret(
     stem: &Path,
     formats: &[ImageFormat],
 ) -> Result<Vec<PathBuf>> {
-    save_study_figure(
-        StudyFigure::DroneInterpret(out),
-        stem,
-        formats,
-        (2100, 1100),
-    )
+    save_figure(Figure::DroneInterpret(out), stem, formats, (2100, 1100))
 }
 
 /// The A.5 top-k figure as `<stem>.svg` / `<stem>.png`.
@@ -879,7 +831,7 @@ pub fn save_link_masks(
     stem: &Path,
     formats: &[ImageFormat],
 ) -> Result<Vec<PathBuf>> {
-    save_study_figure(StudyFigure::LinkMasks(out), stem, formats, (1400, 900))
+    save_figure(Figure::LinkMasks(out), stem, formats, (1400, 900))
 }
 
 // ---- The crippled-leg experiment (appendix C) ----
@@ -1070,7 +1022,7 @@ pub fn save_ant(
     stem: &Path,
     formats: &[ImageFormat],
 ) -> Result<Vec<PathBuf>> {
-    save_study_figure(StudyFigure::Ant(out), stem, formats, (2000, 1300))
+    save_figure(Figure::Ant(out), stem, formats, (2000, 1300))
 }
 
 /// A metric name as part of a file name: ASCII letters, digits, `-`, `_` and `.` kept,

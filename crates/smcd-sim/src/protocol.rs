@@ -76,6 +76,12 @@ pub(crate) fn map_units<T: Send>(
     }
 }
 
+/// The upper median of `xs` (sorted in place; 0 for none).
+pub(crate) fn median(xs: &mut [f64]) -> f64 {
+    xs.sort_by(f64::total_cmp);
+    xs.get(xs.len() / 2).copied().unwrap_or(0.0)
+}
+
 /// Mean and population standard deviation, summed in order.
 pub(crate) fn mean_std(xs: impl Iterator<Item = f64> + Clone) -> (f64, f64) {
     let n = xs.clone().count().max(1) as f64;

@@ -24,6 +24,7 @@ use smcd_sim::methods::{Adaptation, AdaptationConfig};
 use crate::ant_log::RecordedEpisode;
 use crate::cli::{AntProfile, AntRunArgs};
 use crate::progress::{Reporter, with_threads};
+use crate::results::write_json;
 
 /// What the cached model was made from: it is reused only when this matches.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -257,10 +258,7 @@ fn tune(
     }
     let held = ((key.collect.episodes as f64) * key.dynamics.holdout_fraction).floor() as usize;
     let episodes = held.clamp(1, TUNE_EPISODES);
-    let n = 1
-        + experiment::TUNE_SIGMAS.len() * experiment::TUNE_FLIPS.len()
-        + experiment::TUNE_LRS.len();
-    let stage = reporter.bar("tune", n as u64);
+    let stage = reporter.bar("tune", experiment::TUNE_CANDIDATES as u64);
     let report = experiment::tune_on_holdout(model, data, episodes, base, &stage.callback())?;
     stage.finish(format!(
         "SMCD σ {} q {}, GD lr {} ({} held-out transitions)",
@@ -286,11 +284,6 @@ fn sigma_text(s: &SigmaObs) -> String {
         SigmaObs::Scalar(v) => v.to_string(),
         SigmaObs::PerOutput(v) => format!("{v:?}"),
     }
-}
-
-fn write_json(path: &Path, value: &impl Serialize) -> Result<()> {
-    let text = serde_json::to_string_pretty(value)?;
-    std::fs::write(path, text + "\n").with_context(|| format!("writing {}", path.display()))
 }
 
 fn write_outputs(

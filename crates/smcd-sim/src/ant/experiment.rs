@@ -37,7 +37,7 @@ use super::mpc::{PlannerKind, forward_delta_reward};
 use super::observation::{COM_X, OBS_DIM, POSITION};
 use super::{ACTION_DIM, CONTROL_DT_S, Leg, tag};
 use crate::methods::{Adaptation, AdaptationConfig, LearnedAdapter};
-use crate::protocol::{Progress, map_units, mean_std};
+use crate::protocol::{Progress, map_units, mean_std, median};
 
 /// Whether the robot has all its legs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -386,11 +386,6 @@ pub fn run_episode(
     })
 }
 
-fn median(xs: &mut [f64]) -> f64 {
-    xs.sort_by(f64::total_cmp);
-    xs.get(xs.len() / 2).copied().unwrap_or(0.0)
-}
-
 fn check_model(model: &MaskedMlp) -> Result<()> {
     if model.n_in() != MODEL_IN || model.n_out() != OBS_DIM {
         return Err(Error::ShapeMismatch {
@@ -671,3 +666,6 @@ pub const TUNE_SIGMAS: [f64; 4] = [0.25, 0.5, 1.0, 2.0];
 pub const TUNE_FLIPS: [f64; 3] = [0.001, 0.005, 0.02];
 /// GD's learning rate candidates (Adam).
 pub const TUNE_LRS: [f32; 3] = [1e-4, 1e-3, 1e-2];
+/// Candidates [`tune_on_holdout`] scores: the reference (None), SMCD's σ × flip
+/// probability grid and GD's learning rates.
+pub const TUNE_CANDIDATES: usize = 1 + TUNE_SIGMAS.len() * TUNE_FLIPS.len() + TUNE_LRS.len();

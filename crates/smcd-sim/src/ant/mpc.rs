@@ -274,8 +274,7 @@ pub fn evaluate_observed(
         .map(|e| e.forward_speed_m_per_s)
         .sum::<f64>()
         / episodes.len() as f64;
-    plan_ms.sort_by(f64::total_cmp);
-    let plan_ms_median = plan_ms.get(plan_ms.len() / 2).copied().unwrap_or(0.0);
+    let plan_ms_median = crate::protocol::median(&mut plan_ms);
     Ok(EvalResult {
         config: config.clone(),
         episodes,

@@ -90,10 +90,11 @@ impl PySmcdFilter {
     #[new]
     #[pyo3(signature = (
         model, *, n_particles = 100, flip_prob = 0.01, sigma_obs = SigmaArg::Scalar(0.05),
-        seed = 0, resampling = "systematic", ess_threshold = 1.0, init = "prior"
+        seed = 0, resampling = "systematic", ess_threshold = 1.0, init = "prior",
+        precision = "f32"
     ))]
     #[pyo3(
-        text_signature = "(model, *, n_particles=100, flip_prob=0.01, sigma_obs=0.05, seed=0, resampling='systematic', ess_threshold=1.0, init='prior')"
+        text_signature = "(model, *, n_particles=100, flip_prob=0.01, sigma_obs=0.05, seed=0, resampling='systematic', ess_threshold=1.0, init='prior', precision='f32')"
     )]
     #[allow(clippy::too_many_arguments)]
     fn new(
@@ -105,6 +106,7 @@ impl PySmcdFilter {
         resampling: &str,
         ess_threshold: f64,
         init: &str,
+        precision: &str,
     ) -> PyResult<Self> {
         let config = FilterConfig {
             n_particles,
@@ -114,6 +116,7 @@ impl PySmcdFilter {
             ess_threshold,
             seed,
             init: init.parse().py()?,
+            precision: precision.parse().py()?,
         };
         let inner = SmcdFilter::new(std::sync::Arc::clone(&model.inner), config).py()?;
         Ok(PySmcdFilter { inner })

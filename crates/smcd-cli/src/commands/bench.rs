@@ -235,6 +235,7 @@ fn measure(args: &BenchArgs, workload: Workload, threads: usize) -> Result<Timin
         resampling: Resampling::Systematic,
         ess_threshold: 1.0,
         seed: args.seed.wrapping_add(1),
+        precision: args.precision.parse()?,
         ..Default::default()
     };
     let model = Arc::new(workload.model);
@@ -438,6 +439,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         "hidden": hidden,
         "widths": shape,
         "masked": masked,
+        "precision": args.precision,
         "threads": threads,
         "steps": args.steps,
         "median_step_ms": t.step_ms,
@@ -458,9 +460,10 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     }
     let widths: Vec<String> = shape.iter().map(|w| w.to_string()).collect();
     println!(
-        "smcd bench  workload={label} N={} widths={} masked={masked} threads={threads} steps={}",
+        "smcd bench  workload={label} N={} widths={} masked={masked} precision={} threads={threads} steps={}",
         args.particles,
         widths.join("-"),
+        args.precision,
         args.steps
     );
     println!("  median step               {:>10.3} ms", t.step_ms);

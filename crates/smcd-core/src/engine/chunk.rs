@@ -32,9 +32,48 @@ pub(crate) struct ChunkScratch {
     pub(crate) act_next: Vec<f32>,
     /// One particle's mask of one layer as 0.0/1.0.
     pub(crate) unpacked: Vec<f32>,
+    /// bf16 activations of the chunk, a particle per row, ping-pong, and the bf16
+    /// output layer's f32 rows (grown by the bf16 path on its first chunk).
+    pub(crate) bf_a: Vec<u16>,
+    pub(crate) bf_b: Vec<u16>,
+    pub(crate) bf_out: Vec<f32>,
+    /// The bf16 base's rows.
+    #[cfg(target_arch = "x86_64")]
+    pub(crate) bf_base: super::bf16_later::BaseScratch,
+}
+
+/// The scratch a base evaluation writes besides its output.
+pub(crate) struct BaseParts<'a> {
+    pub(crate) gathered: &'a mut [f32],
+    pub(crate) unpacked: &'a mut [f32],
+    #[cfg(target_arch = "x86_64")]
+    pub(crate) bf16: &'a mut super::bf16_later::BaseScratch,
 }
 
 impl ChunkScratch {
+    /// The base's scratch.
+    pub(crate) fn base_parts(&mut self) -> BaseParts<'_> {
+        BaseParts {
+            gathered: &mut self.gathered,
+            unpacked: &mut self.unpacked,
+            #[cfg(target_arch = "x86_64")]
+            bf16: &mut self.bf_base,
+        }
+    }
+
+    /// The chunk's activations (the base's output) and the base's scratch.
+    pub(crate) fn act_and_base_parts(&mut self) -> (&mut [f32], BaseParts<'_>) {
+        (
+            &mut self.act,
+            BaseParts {
+                gathered: &mut self.gathered,
+                unpacked: &mut self.unpacked,
+                #[cfg(target_arch = "x86_64")]
+                bf16: &mut self.bf_base,
+            },
+        )
+    }
+
     /// Grow every buffer for `count` particles (a no-op once grown).
     pub(crate) fn ensure(&mut self, model: &MaskedMlp, count: usize) {
         let mw = model.max_width();

@@ -19,6 +19,8 @@
 //! - [`corrections`]: when particles share ancestors and few bits flip, the base once per
 //!   family and `± fold_j W[:, j]` per flipped bit.
 
+#[cfg(target_arch = "x86_64")]
+mod bf16_later;
 mod block_sums;
 mod chunk;
 mod corrections;
@@ -28,10 +30,12 @@ mod tables;
 
 use std::sync::Mutex;
 
+use chunk::BaseParts;
 pub use chunk::CHUNK;
 pub(crate) use chunk::ChunkMasks;
 
 use crate::mlp::{MaskEntry, MaskedMlp, Workspace};
+use crate::plan::Precision;
 use crate::team::{Threads, chunks_mut, for_each_chunk_mut, lock_slot, slot_count};
 use chunk::ChunkScratch;
 use corrections::{Corrections, Terms};
@@ -108,11 +112,20 @@ pub(crate) struct Engine {
     family_bases: Vec<f32>,
     /// One scratch per thread of the pool, and one for a caller outside it.
     scratch: Vec<Mutex<ChunkScratch>>,
+    /// The layers after the base in bf16, under [`Precision::Bf16`] when the base is not
+    /// the output.
+    #[cfg(target_arch = "x86_64")]
+    bf16: Option<bf16_later::Bf16Later>,
+    /// The base in bf16 under [`Precision::Bf16`] when the base is not the output.
+    #[cfg(target_arch = "x86_64")]
+    bf16_base: Option<bf16_later::Bf16Base>,
 }
 
 impl Engine {
-    /// The engine of `model` for up to `n_particles` particles.
-    pub(crate) fn new(model: &MaskedMlp, n_particles: usize) -> Self {
+    /// The engine of `model` for up to `n_particles` particles, its later layers'
+    /// products in `precision` (checked by the filter's configuration: bf16 only where
+    /// the CPU runs it).
+    pub(crate) fn new(model: &MaskedMlp, n_particles: usize, precision: Precision) -> Self {
         let first = model.layout.entries()[0];
         let k0 = first.layer;
         let next = &model.layers[k0 + 1];
@@ -147,7 +160,15 @@ impl Engine {
             evaluation: Evaluation::EachParticle,
             family_bases: vec![0.0; n_particles * rows],
             scratch: Vec::new(),
+            #[cfg(target_arch = "x86_64")]
+            bf16: (precision == Precision::Bf16 && !base_is_output)
+                .then(|| bf16_later::Bf16Later::new(model, k0 + 1)),
+            #[cfg(target_arch = "x86_64")]
+            bf16_base: (precision == Precision::Bf16 && !base_is_output)
+                .then(|| bf16_later::Bf16Base::new(model, k0)),
         };
+        #[cfg(not(target_arch = "x86_64"))]
+        let _ = precision;
         engine.ensure_scratch(model);
         engine
     }
@@ -185,6 +206,10 @@ impl Engine {
             .families
             .map_or(population.particles, |f| f.count);
         self.base_path = if !self.base_is_output {
+            #[cfg(target_arch = "x86_64")]
+            if let Some(b) = &mut self.bf16_base {
+                b.prepare(&self.fold);
+            }
             self.active_columns.prepare(
                 &self.next_columns,
                 &self.fold,
@@ -260,14 +285,7 @@ impl Engine {
                     self.corrections.apply(terms, &mut chunk, bases);
                 }
                 if !self.base_is_output {
-                    later_layers(
-                        model,
-                        self.first.layer + 1,
-                        |k| chunk.mask(k),
-                        count,
-                        preds,
-                        s,
-                    );
+                    self.later_layers(model, |k| chunk.mask(k), count, preds, s);
                 }
             }
             Evaluation::EachParticle => {
@@ -277,21 +295,30 @@ impl Engine {
                 );
                 let masks = |k: usize| chunk.mask(k);
                 if self.base_is_output {
-                    self.evaluate_base(
-                        model,
-                        masks,
-                        count,
-                        preds,
-                        &mut s.gathered,
-                        &mut s.unpacked,
-                    );
+                    self.evaluate_base(model, masks, count, preds, s.base_parts());
                 } else {
-                    let (act, gathered, unpacked) = (&mut s.act, &mut s.gathered, &mut s.unpacked);
-                    self.evaluate_base(model, masks, count, act, gathered, unpacked);
-                    later_layers(model, self.first.layer + 1, masks, count, preds, s);
+                    let (act, parts) = s.act_and_base_parts();
+                    self.evaluate_base(model, masks, count, act, parts);
+                    self.later_layers(model, masks, count, preds, s);
                 }
             }
         }
+    }
+
+    /// From the base in `s.act` to the outputs in `preds`, in the engine's precision.
+    fn later_layers<'m>(
+        &self,
+        model: &MaskedMlp,
+        masks: impl Fn(usize) -> &'m [u64],
+        count: usize,
+        preds: &mut [f32],
+        s: &mut ChunkScratch,
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        if let Some(b) = &self.bf16 {
+            return b.run(model, masks, count, preds, s);
+        }
+        later_layers(model, self.first.layer + 1, masks, count, preds, s);
     }
 
     /// Each family's base into `family_bases`, chunk by chunk.
@@ -314,7 +341,7 @@ impl Engine {
                 s.ensure(model, count);
                 let s = &mut *s;
                 let masks = |i: usize| (families.mask)(first + i);
-                engine.evaluate_base(model, masks, count, dst, &mut s.gathered, &mut s.unpacked);
+                engine.evaluate_base(model, masks, count, dst, s.base_parts());
             },
         );
         self.family_bases = bases;
@@ -328,26 +355,31 @@ impl Engine {
         masks: impl Fn(usize) -> &'m [u64],
         count: usize,
         dst: &mut [f32],
-        gathered: &mut [f32],
-        unpacked: &mut [f32],
+        parts: BaseParts<'_>,
     ) {
         let next = &model.layers[self.first.layer + 1];
         match self.base_path {
             BasePath::FoldedDots => {
                 self.tables
-                    .eval_dots(next, &self.first, masks, count, dst, unpacked)
+                    .eval_dots(next, &self.first, masks, count, dst, parts.unpacked)
             }
             BasePath::Table => self.tables.eval_table(next, &self.first, masks, count, dst),
-            BasePath::ActiveGemm => self.active_columns.eval(
-                &self.first,
-                &self.active,
-                self.base_rows,
-                masks,
-                count,
-                dst,
-                gathered,
-                unpacked,
-            ),
+            BasePath::ActiveGemm => {
+                #[cfg(target_arch = "x86_64")]
+                if let Some(b) = &self.bf16_base {
+                    return b.eval(self.first.offset, masks, count, dst, parts.bf16);
+                }
+                self.active_columns.eval(
+                    &self.first,
+                    &self.active,
+                    self.base_rows,
+                    masks,
+                    count,
+                    dst,
+                    parts.gathered,
+                    parts.unpacked,
+                )
+            }
         }
     }
 

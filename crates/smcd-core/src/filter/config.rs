@@ -3,6 +3,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result, check_len, parse_name};
+use crate::plan::Precision;
 use crate::resample::Resampling;
 
 /// Observation noise: one standard deviation for every output, or one per output.
@@ -124,6 +125,14 @@ pub struct FilterConfig {
     pub seed: u64,
     /// Initial masks.
     pub init: MaskInit,
+    /// Arithmetic of the particles' products after the first masked layer's (the
+    /// layers a particle's own later masks reach): `f32` (default), or `bf16`, the
+    /// planner's bf16 products with f32 sums (AMX, or AVX-512 BF16; a CPU without
+    /// AVX-512 BF16 is an error). The prefix, the first masked layer's product, the
+    /// likelihoods and the estimates stay f32, as do MMSE-mask predictions and
+    /// Jacobians. No effect when the first mask feeds the output layer.
+    #[serde(default)]
+    pub precision: Precision,
 }
 
 impl Default for FilterConfig {
@@ -136,6 +145,7 @@ impl Default for FilterConfig {
             ess_threshold: 1.0,
             seed: 0,
             init: MaskInit::Prior,
+            precision: Precision::F32,
         }
     }
 }

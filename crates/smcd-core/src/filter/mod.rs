@@ -22,6 +22,7 @@ pub use config::{FilterConfig, MaskInit, PredictMode, SigmaObs, StepReport};
 use crate::engine::{Engine, Evaluation, Families, Population};
 use crate::error::{Error, Result, check_finite_f32, check_len, shape};
 use crate::mlp::{Mask, MaskedMlp, Workspace};
+use crate::plan::Precision;
 use crate::rng::{Domain, Rng};
 use crate::team::{Team, Threads, chunks_mut, for_each_chunk_mut, run_team};
 use config::check_flip_prob;
@@ -98,11 +99,33 @@ struct RunStart {
     estimates: Estimates,
 }
 
+/// Why `model`'s particles cannot run in bf16 on this CPU, if they cannot.
+fn check_bf16(model: &MaskedMlp) -> Result<()> {
+    if !Precision::bf16_available() {
+        return Err(Error::InvalidArgument {
+            name: "precision",
+            reason: "bf16 needs a CPU with AVX-512F, AVX-512BW and AVX-512 BF16 \
+                     (avx512_bf16 in /proc/cpuinfo); this one has not: use f32"
+                .into(),
+        });
+    }
+    if model.activation() != crate::Activation::Relu {
+        return Err(Error::InvalidArgument {
+            name: "precision",
+            reason: format!("bf16 runs ReLU networks, not {:?}", model.activation()),
+        });
+    }
+    Ok(())
+}
+
 impl SmcdFilter {
     /// A filter for `model` with `config`; particles start as `config.init` says.
     pub fn new(model: impl Into<Arc<MaskedMlp>>, config: FilterConfig) -> Result<Self> {
         let model = model.into();
         config.validate(model.n_out())?;
+        if config.precision == Precision::Bf16 {
+            check_bf16(&model)?;
+        }
         let d = model.mask_dim();
         if d == 0 {
             return Err(Error::EmptyMaskLayout);
@@ -125,7 +148,7 @@ impl SmcdFilter {
                 largest: vec![Largest::NONE; chunks],
                 mean_acc: vec![0.0; 3 * words_per * 64],
             },
-            engine: Engine::new(&model, n),
+            engine: Engine::new(&model, n, config.precision),
             predict: PredictBuffers {
                 ws: Workspace::default(),
                 binarized: vec![0.0; d],

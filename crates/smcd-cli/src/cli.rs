@@ -135,15 +135,28 @@ pub struct AntRunArgs {
     /// Hidden widths of the model, comma-separated (default: the profile's).
     #[arg(long, value_delimiter = ',')]
     pub hidden: Option<Vec<usize>>,
-    /// Dropout rate of the model's last hidden layer (default: the profile's).
+    /// Dropout rate of the model's masked hidden layers (default: the profile's).
     #[arg(long)]
     pub dropout: Option<f32>,
+    /// Which hidden layers carry dropout (and SMCD's masks): `last` (default), `all`, or
+    /// hidden activation indices separated by commas.
+    #[arg(long)]
+    pub masked: Option<MaskSpec>,
     /// Training epochs (default: the profile's).
     #[arg(long)]
     pub epochs: Option<usize>,
-    /// SMCD's particles.
-    #[arg(long, default_value_t = 100)]
+    /// SMCD's particles (1000: with 100 its posterior sits on a few masks).
+    #[arg(long, default_value_t = 1000)]
     pub particles: usize,
+    /// Multi-task training data: the collection's episode e cripples the e-th leg of
+    /// this comma list, cyclically (`none` intact, `0`-`3` a leg; `none,0,1,2` holds leg 3
+    /// out). Default: the intact robot throughout, as the appendix states.
+    #[arg(long, value_name = "LEGS")]
+    pub cripple_cycle: Option<String>,
+    /// The legs the crippled setting draws from, uniformly per episode, comma-separated
+    /// (default all four; `3` tests the leg `--cripple-cycle none,0,1,2` holds out).
+    #[arg(long, value_name = "LEGS")]
+    pub test_legs: Option<String>,
     /// Arithmetic of the planners' rollouts: `f32`, or `bf16` (AVX-512 BF16 / AMX with f32
     /// sums; an error on a CPU without it).
     #[arg(long, default_value = "f32", value_name = "f32|bf16")]
@@ -172,6 +185,11 @@ pub struct AntCollectArgs {
     /// Control steps per episode.
     #[arg(long, default_value_t = smcd_sim::ant::data::DEFAULT_EPISODE_STEPS)]
     pub steps: usize,
+    /// Multi-task data: episode e cripples the e-th leg of this comma list, cyclically
+    /// (`none` intact, `0`-`3` a leg; e.g. `none,0,1,2`, which holds leg 3 out). Default:
+    /// the intact robot throughout.
+    #[arg(long, value_name = "LEGS")]
+    pub cripple_cycle: Option<String>,
     /// Output file.
     #[arg(long, default_value = "ant-data.safetensors")]
     pub out: PathBuf,
@@ -192,9 +210,13 @@ pub struct AntTrainArgs {
     /// Hidden widths, comma-separated (default 256,256; the paper's 1024,1024,1024).
     #[arg(long, value_delimiter = ',', default_values_t = [256usize, 256])]
     pub hidden: Vec<usize>,
-    /// Dropout rate of the last hidden layer.
+    /// Dropout rate of the masked hidden layers.
     #[arg(long, default_value_t = 0.1)]
     pub dropout: f32,
+    /// Which hidden layers carry dropout (and SMCD's masks): `last`, `all`, or hidden
+    /// activation indices separated by commas.
+    #[arg(long, default_value_t = MaskSpec::Last)]
+    pub masked: MaskSpec,
     /// Training epochs.
     #[arg(long, default_value_t = 20)]
     pub epochs: usize,
@@ -307,8 +329,9 @@ pub struct BenchArgs {
     /// `../shared/bench/plan_peer.py` instead of filter steps.
     #[arg(long, value_name = "PLANNER", conflicts_with_all = ["workload", "weights"])]
     pub plan: Option<String>,
-    /// Arithmetic of `--plan`'s matrix products: `f32`, or `bf16` (AVX-512 BF16 with f32
-    /// accumulation; an error on a CPU without it).
+    /// Arithmetic of the matrix products: `f32`, or `bf16` (AVX-512 BF16 with f32
+    /// accumulation; an error on a CPU without it). For filter steps, the products after
+    /// the first masked layer's (`FilterConfig::precision`); for `--plan`, the rollout's.
     #[arg(
         long,
         default_value = "f32",

@@ -4,7 +4,7 @@
 //! observed, standardised units; SMCD's log evidence), beside the intact robot's held-out
 //! episodes.
 //!
-//! `cargo run --release -p smcd-sim --features parallel --example ant_adaptation_on_crippled_data -- MODEL [EPISODES [mmse|binarized|mixture]]`
+//! `cargo run --release -p smcd-sim --features parallel --example ant_adaptation_on_crippled_data -- MODEL [EPISODES [mmse|binarized|mixture [PARTICLES]]]`
 //!
 //! The last argument is what SMCD predicts with (default `mmse`, the mask the planners
 //! use; `mixture` averages the particles' predictions, which no single-mask rollout can).
@@ -19,12 +19,15 @@ fn main() -> smcd_core::Result<()> {
     let mut args = std::env::args().skip(1);
     let path = args
         .next()
-        .expect("usage: MODEL [EPISODES [mmse|binarized|mixture]]");
+        .expect("usage: MODEL [EPISODES [mmse|binarized|mixture [PARTICLES]]]");
     let episodes: usize = args.next().map_or(8, |s| s.parse().expect("EPISODES"));
     let model = Arc::new(MaskedMlp::load(&path)?);
     let mut base = default_adaptation();
     if let Some(mode) = args.next() {
         base.predict_mode = mode.parse()?;
+    }
+    if let Some(n) = args.next() {
+        base.filter.n_particles = n.parse().expect("PARTICLES");
     }
     let settings: Vec<Option<Leg>> = std::iter::once(None).chain(Leg::ALL.map(Some)).collect();
     for cripple in settings {
@@ -37,6 +40,7 @@ fn main() -> smcd_core::Result<()> {
                     cripple,
                     ..AntConfig::default()
                 },
+                ..CollectConfig::default()
             },
             &|_, _| {},
         )?;

@@ -5,7 +5,7 @@ mod common;
 
 use smcd_core::{Error, SigmaObs};
 use smcd_sim::ant::experiment::{TUNE_FLIPS, TUNE_LRS, TUNE_SIGMAS};
-use smcd_sim::ant::{PlannerKind, run_experiment, tune_on_holdout};
+use smcd_sim::ant::{Leg, PlannerKind, run_experiment, tune_on_holdout};
 use smcd_sim::methods::Adaptation;
 
 #[test]
@@ -45,16 +45,28 @@ fn bad_configs_name_the_setting() {
         }
         other => panic!("{other:?}"),
     }
+    for (legs, got) in [
+        (vec![], "[]"),
+        (vec![Leg::BackLeft, Leg::BackLeft], "[2, 2]"),
+    ] {
+        let mut config = common::tiny_ant_experiment();
+        config.crippled_legs = legs;
+        let err = run_experiment(&model, &config, &|_, _| {}).unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            format!("invalid argument crippled_legs: needs one or more distinct legs, got {got}")
+        );
+    }
     let base = common::tiny_ant_experiment().adaptation;
     let err = tune_on_holdout(&model, &data, 9, &base, &|_, _| {}).unwrap_err();
     assert_eq!(
         err.to_string(),
-        "invalid argument episodes: must lie in 1..=8 (the data's episodes), got 9"
+        "invalid argument episodes: must lie in 1..=8 (the data's episodes in its base setting), got 9"
     );
 }
 
 #[test]
-fn tuning_picks_most_evident_filter_and_least_error_gd() {
+fn tuning_picks_least_error_filter_and_gd() {
     let (model, data) = common::tiny_ant_model();
     let base = common::tiny_ant_experiment().adaptation;
     let report = tune_on_holdout(&model, &data, 1, &base, &|_, _| {}).unwrap();
@@ -75,13 +87,13 @@ fn tuning_picks_most_evident_filter_and_least_error_gd() {
         .filter(|r| r.adaptation == Adaptation::Gd)
         .collect();
     assert!(report.rows.iter().all(|r| r.mse_standardized.is_finite()));
+    assert!(
+        smcd.iter()
+            .all(|r| r.log_evidence_per_step.unwrap().is_finite())
+    );
     let best = smcd
         .iter()
-        .max_by(|a, b| {
-            a.log_evidence_per_step
-                .unwrap()
-                .total_cmp(&b.log_evidence_per_step.unwrap())
-        })
+        .min_by(|a, b| a.mse_standardized.total_cmp(&b.mse_standardized))
         .unwrap();
     assert_eq!(
         report.chosen.filter.sigma_obs,
@@ -113,5 +125,44 @@ fn tuning_picks_most_evident_filter_and_least_error_gd() {
         (report.rows[0].mse_standardized - mse).abs() < 1e-9 * mse.max(1.0),
         "{} vs {mse}",
         report.rows[0].mse_standardized
+    );
+}
+
+/// On a multi-task collection the tuning reads only the intact robot's episodes: with the
+/// cycle `none, 0` over 8 episodes, the last intact episode is episode 6 (50 rows), and
+/// asking for more intact episodes than the 4 there are names that count.
+#[test]
+fn tuning_on_multitask_data_reads_the_intact_episodes() {
+    use smcd_sim::ant::{CollectConfig, collect};
+    let (model, _) = common::tiny_ant_model();
+    let data = collect(
+        &CollectConfig {
+            episodes: 8,
+            steps_per_episode: 50,
+            cripple_cycle: vec![None, Some(Leg::FrontLeft)],
+            ..Default::default()
+        },
+        &|_, _| {},
+    )
+    .unwrap();
+    let base = common::tiny_ant_experiment().adaptation;
+    let one = tune_on_holdout(&model, &data, 1, &base, &|_, _| {}).unwrap();
+    assert_eq!(one.transitions, 50);
+    // The same scores as the intact episode 6 alone would give: a collection of the
+    // first 7 episodes with the same cycle, whose last intact episode is also 6.
+    let seven = collect(
+        &CollectConfig {
+            episodes: 7,
+            ..data.config().clone()
+        },
+        &|_, _| {},
+    )
+    .unwrap();
+    let same = tune_on_holdout(&model, &seven, 1, &base, &|_, _| {}).unwrap();
+    assert_eq!(one.rows, same.rows);
+    let err = tune_on_holdout(&model, &data, 5, &base, &|_, _| {}).unwrap_err();
+    assert_eq!(
+        err.to_string(),
+        "invalid argument episodes: must lie in 1..=4 (the data's episodes in its base setting), got 5"
     );
 }

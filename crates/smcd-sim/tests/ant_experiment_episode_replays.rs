@@ -32,7 +32,7 @@ fn crippled_episode_replays_and_the_filter_saw_its_transitions() {
     )
     .unwrap();
     assert_eq!(records.len(), config.steps);
-    let leg = crippled_leg(config.seed, episode);
+    let leg = crippled_leg(config.seed, episode, &config.crippled_legs);
     assert_eq!(outcome.cripple, Some(leg));
 
     // The crippled leg gets no command; the others get the planner's.

@@ -65,7 +65,10 @@ fn all_cells_finite_and_bit_identical_for_1_2_and_8_threads() {
                 let per_step: f64 = c.reward_per_step.iter().sum();
                 assert!((c.return_mean - per_step).abs() < 1e-9);
                 let legs: Vec<_> = (0..config.episodes)
-                    .map(|e| (setting == Setting::Crippled).then(|| crippled_leg(config.seed, e)))
+                    .map(|e| {
+                        (setting == Setting::Crippled)
+                            .then(|| crippled_leg(config.seed, e, &config.crippled_legs))
+                    })
                     .collect();
                 assert_eq!(c.legs, legs);
             }
@@ -97,5 +100,32 @@ fn all_cells_finite_and_bit_identical_for_1_2_and_8_threads() {
         let (_, other, calls) = run(threads);
         assert_eq!(calls, 18 * config.episodes);
         assert_eq!(one, other, "{threads} threads");
+    }
+}
+
+/// The crippled setting draws its legs from `crippled_legs` only: with `[3]` every
+/// crippled episode cripples leg 3, and the intact cells are those of the full draw.
+#[test]
+fn crippled_legs_restrict_the_draw() {
+    use smcd_sim::ant::Leg;
+    let (model, _) = common::tiny_ant_model();
+    let mut config = common::tiny_ant_experiment();
+    config.planners = vec![smcd_sim::ant::PlannerKind::Rs];
+    config.adaptations = vec![smcd_sim::methods::Adaptation::None];
+    config.crippled_legs = vec![Leg::BackRight];
+    let held_out = run_experiment(&model, &config, &|_, _| {}).unwrap();
+    config.crippled_legs = Leg::ALL.to_vec();
+    let all = run_experiment(&model, &config, &|_, _| {}).unwrap();
+    for (h, a) in held_out.results.iter().zip(&all.results) {
+        match h.setting {
+            Setting::Crippled => {
+                assert!(
+                    h.legs.iter().all(|l| *l == Some(Leg::BackRight)),
+                    "{:?}",
+                    h.legs
+                )
+            }
+            Setting::Intact => assert_eq!(h.returns, a.returns),
+        }
     }
 }

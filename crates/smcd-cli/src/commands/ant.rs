@@ -34,10 +34,15 @@ pub fn run(args: &AntArgs) -> Result<()> {
 
 fn collect(args: &AntCollectArgs) -> Result<()> {
     let reporter = Reporter::new(args.common.quiet);
+    let cripple_cycle = match &args.cripple_cycle {
+        Some(s) => smcd_sim::ant::parse_cripple_cycle(s).context("--cripple-cycle")?,
+        None => Vec::new(),
+    };
     let config = CollectConfig {
         episodes: args.episodes,
         steps_per_episode: args.steps,
         seed: args.common.seed,
+        cripple_cycle,
         ..CollectConfig::default()
     };
     let stage = reporter.bar("collect", args.episodes as u64);
@@ -71,6 +76,7 @@ fn train(args: &AntTrainArgs) -> Result<()> {
     let config = DynamicsConfig {
         hidden: args.hidden.clone(),
         dropout: args.dropout,
+        masked: args.masked.clone(),
         epochs: args.epochs,
         batch_size: args.batch_size,
         lr: args.lr,
@@ -102,8 +108,8 @@ fn train(args: &AntTrainArgs) -> Result<()> {
         return Ok(());
     }
     println!(
-        "smcd ant train  hidden={:?} dropout={} epochs={}",
-        config.hidden, config.dropout, config.epochs
+        "smcd ant train  hidden={:?} dropout={} masked={} epochs={}",
+        config.hidden, config.dropout, config.masked, config.epochs
     );
     println!(
         "  transitions             {:>10} train, {} held out",

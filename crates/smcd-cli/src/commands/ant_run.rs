@@ -17,7 +17,7 @@ use smcd_sim::ant::experiment::{
 };
 use smcd_sim::ant::{
     AntDataset, CollectConfig, DynamicsConfig, DynamicsReport, PlannerKind, RolloutError,
-    open_loop_error, train_dynamics,
+    open_loop_error, parse_cripple_cycle, train_dynamics,
 };
 use smcd_sim::methods::{Adaptation, AdaptationConfig};
 
@@ -66,6 +66,9 @@ pub fn run(args: &AntRunArgs) -> Result<()> {
         ),
     };
     collect.seed = seed;
+    if let Some(legs) = &args.cripple_cycle {
+        collect.cripple_cycle = parse_cripple_cycle(legs).context("--cripple-cycle")?;
+    }
     if let Some(n) = args.transitions {
         let steps = collect.steps_per_episode;
         if n < steps {
@@ -79,6 +82,9 @@ pub fn run(args: &AntRunArgs) -> Result<()> {
     }
     if let Some(p) = args.dropout {
         dynamics.dropout = p;
+    }
+    if let Some(m) = &args.masked {
+        dynamics.masked = m.clone();
     }
     if let Some(e) = args.epochs {
         dynamics.epochs = e;
@@ -97,6 +103,13 @@ pub fn run(args: &AntRunArgs) -> Result<()> {
     }
     config.adaptation.filter.n_particles = args.particles;
     config.precision = args.precision.parse()?;
+    if let Some(legs) = &args.test_legs {
+        config.crippled_legs = legs
+            .split(',')
+            .map(str::parse)
+            .collect::<smcd_core::Result<_>>()
+            .context("--test-legs")?;
+    }
     if let Some(v) = &args.fixed {
         let &[sigma, q, lr] = v.as_slice() else {
             bail!(
@@ -256,8 +269,14 @@ fn tune(
         ));
         return Ok(info);
     }
-    let held = ((key.collect.episodes as f64) * key.dynamics.holdout_fraction).floor() as usize;
-    let episodes = held.clamp(1, TUNE_EPISODES);
+    // The trainer's hold-out is the last tenth of the episodes; of those, the intact
+    // robot's (all of them unless the data are multi-task).
+    let n_ep = key.collect.episodes;
+    let held = ((n_ep as f64) * key.dynamics.holdout_fraction).floor() as usize;
+    let intact_held = (n_ep - held..n_ep)
+        .filter(|&e| key.collect.cripple_of_episode(e) == key.collect.env.cripple)
+        .count();
+    let episodes = intact_held.clamp(1, TUNE_EPISODES);
     let stage = reporter.bar("tune", experiment::TUNE_CANDIDATES as u64);
     let report = experiment::tune_on_holdout(model, data, episodes, base, &stage.callback())?;
     stage.finish(format!(

@@ -19,7 +19,8 @@
 //! | `step` | U32 | `[N]` | the step index `t` of each row |
 //!
 //! The header's `__metadata__` holds `format`, the collection settings (`episodes`,
-//! `steps_per_episode`, `seed`, `cripple` (`none` or `0`–`3`), `reset_position_noise`,
+//! `steps_per_episode`, `seed`, `cripple` (`none` or `0`–`3`), `cripple_cycle` (the
+//! multi-task cycle of crippled legs, e.g. `none,0,1,2`, empty if none), `reset_position_noise`,
 //! `reset_velocity_noise_std`, `policy` = `uniform[-1,1]`) and the physics it was made with
 //! (`physics_dt_s`, `substeps`, `gear_nm`, `obs_dim`, `action_dim`, `simulator`). Loading
 //! checks every one of them and names what is wrong.
@@ -58,6 +59,12 @@ pub struct CollectConfig {
     pub seed: u64,
     /// The environment's settings (intact robot and T-MCL's reset noise by default).
     pub env: AntConfig,
+    /// Multi-task data: when not empty, episode `e` cripples `cripple_cycle[e % len]`
+    /// (`None`: intact) instead of `env.cripple`, which must then be `None`. Empty by
+    /// default: every episode is the intact robot. T-MCL trains on legs 0–2 and holds
+    /// out leg 3 (`[None, Some(0), Some(1), Some(2)]` is DESIGN §6.1's variety).
+    #[serde(default)]
+    pub cripple_cycle: Vec<Option<Leg>>,
 }
 
 /// Control steps per episode of the default collection.
@@ -79,6 +86,7 @@ impl Default for CollectConfig {
             steps_per_episode: DEFAULT_EPISODE_STEPS,
             seed: 0,
             env: AntConfig::default(),
+            cripple_cycle: Vec::new(),
         }
     }
 }
@@ -118,8 +126,57 @@ impl CollectConfig {
         if self.episodes.checked_mul(self.steps_per_episode).is_none() {
             return invalid("episodes", "episodes · steps_per_episode overflows".into());
         }
+        if !self.cripple_cycle.is_empty() && self.env.cripple.is_some() {
+            return invalid(
+                "cripple_cycle",
+                format!(
+                    "give either a crippled leg for every episode ({}) or a cycle of legs, not both",
+                    self.env.cripple.map_or(String::new(), |l| l.to_string())
+                ),
+            );
+        }
         Ok(())
     }
+
+    /// The crippled leg of episode `e`: `cripple_cycle[e % len]`, or `env.cripple` when
+    /// the cycle is empty.
+    pub fn cripple_of_episode(&self, e: usize) -> Option<Leg> {
+        if self.cripple_cycle.is_empty() {
+            self.env.cripple
+        } else {
+            self.cripple_cycle[e % self.cripple_cycle.len()]
+        }
+    }
+}
+
+/// `none` or `0`–`3`.
+fn leg_name(leg: Option<Leg>) -> String {
+    leg.map_or("none".to_string(), |l| l.to_string())
+}
+
+/// Parse `none` or a leg (`0`–`3` or its name).
+pub fn parse_leg_or_none(s: &str) -> Result<Option<Leg>> {
+    match s.trim() {
+        "none" | "intact" => Ok(None),
+        s => s.parse::<Leg>().map(Some),
+    }
+}
+
+/// Format a cycle of legs as its comma list (`none,0,1,2`), empty for an empty cycle.
+pub fn format_cripple_cycle(cycle: &[Option<Leg>]) -> String {
+    cycle
+        .iter()
+        .map(|&l| leg_name(l))
+        .collect::<Vec<_>>()
+        .join(",")
+}
+
+/// Parse a comma list of `none` / `0`–`3` (an empty string is the empty cycle).
+pub fn parse_cripple_cycle(s: &str) -> Result<Vec<Option<Leg>>> {
+    if s.trim().is_empty() {
+        return Ok(Vec::new());
+    }
+    s.split(',').map(parse_leg_or_none).collect()
 }
 
 /// Transitions of the quadruped (see the module docs for the layout).
@@ -143,7 +200,11 @@ struct EpisodeRows {
 fn run_episode(config: &CollectConfig, e: usize) -> Result<EpisodeRows> {
     let e64 = e as u64;
     let env_seed = tag::stream(config.seed, tag::EPISODE_SEED, e64, 0).next_u64();
-    let mut env = AntEnv::new(config.env.clone(), env_seed)?;
+    let env_config = AntConfig {
+        cripple: config.cripple_of_episode(e),
+        ..config.env.clone()
+    };
+    let mut env = AntEnv::new(env_config, env_seed)?;
     let mut actions = tag::stream(config.seed, tag::ACTIONS, e64, 0);
     let t_max = config.steps_per_episode;
     let mut rows = EpisodeRows {
@@ -285,8 +346,9 @@ impl AntDataset {
 
     fn metadata(&self) -> HashMap<String, String> {
         let c = &self.config;
-        let cripple = c.env.cripple.map_or("none".to_string(), |l| l.to_string());
+        let cripple = leg_name(c.env.cripple);
         [
+            ("cripple_cycle", format_cripple_cycle(&c.cripple_cycle)),
             ("format", FORMAT.to_string()),
             ("episodes", c.episodes.to_string()),
             ("steps_per_episode", c.steps_per_episode.to_string()),
@@ -399,7 +461,18 @@ impl AntDataset {
                     .map_err(|_| meta_err("cripple", format!("expected none or 0-3, got {s:?}")))?,
             ),
         };
+        // Absent in files written before multi-task collection: the empty cycle.
+        let cripple_cycle = match meta.get("cripple_cycle") {
+            None => Vec::new(),
+            Some(s) => parse_cripple_cycle(s).map_err(|_| {
+                meta_err(
+                    "cripple_cycle",
+                    format!("expected a comma list of none or 0-3, got {s:?}"),
+                )
+            })?,
+        };
         let config = CollectConfig {
+            cripple_cycle,
             episodes: parse("episodes", get("episodes")?)?,
             steps_per_episode: parse("steps_per_episode", get("steps_per_episode")?)?,
             seed: parse("seed", get("seed")?)?,

@@ -17,13 +17,31 @@ use super::{ACTION_DIM, tag};
 /// The model's input width, `[obs, action]`.
 pub const MODEL_IN: usize = OBS_DIM + ACTION_DIM;
 
+/// [`MaskSpec`] as its text (`last`, `all`, `0,1`) in serialised settings.
+mod mask_spec_text {
+    use serde::{Deserialize, Deserializer, Serializer};
+    use smcd_core::MaskSpec;
+
+    pub fn serialize<S: Serializer>(spec: &MaskSpec, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_str(spec)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<MaskSpec, D::Error> {
+        let text = String::deserialize(d)?;
+        text.parse().map_err(serde::de::Error::custom)
+    }
+}
+
 /// How the dynamics model is built and trained.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DynamicsConfig {
     /// Hidden widths (ReLU).
     pub hidden: Vec<usize>,
-    /// Dropout rate of the last hidden activation (the one SMCD masks).
+    /// Dropout rate of the masked hidden activations (the ones SMCD masks).
     pub dropout: f32,
+    /// Which hidden activations carry the dropout masks: the last (default) or all.
+    #[serde(default, with = "mask_spec_text")]
+    pub masked: MaskSpec,
     /// Training epochs (Adam, the multi-task trainer with one task).
     pub epochs: usize,
     /// Minibatch size.
@@ -44,6 +62,7 @@ impl Default for DynamicsConfig {
         DynamicsConfig {
             hidden: vec![256, 256],
             dropout: 0.1,
+            masked: MaskSpec::Last,
             epochs: 20,
             batch_size: 256,
             lr: 1e-3,
@@ -163,7 +182,7 @@ pub fn train_dynamics(
         &widths,
         Activation::Relu,
         config.dropout,
-        MaskSpec::Last,
+        config.masked.clone(),
         config.seed,
     )?
     .with_standardization(Some(st.clone()))?;

@@ -88,15 +88,16 @@ pub const ADAPTATIONS: [Adaptation; 3] = [Adaptation::None, Adaptation::Smcd, Ad
 pub const PLANNERS: [PlannerKind; 3] = [PlannerKind::Cem, PlannerKind::Mppi, PlannerKind::Rs];
 
 /// The adapters' settings before [`tune_on_holdout`] chooses SMCD's σ and flip probability
-/// and GD's learning rate (`smcd ant run` always does): 100 particles, σ = 0.5 and flip
+/// and GD's learning rate (`smcd ant run` does unless given `--fixed`): 1000 particles
+/// (with 100 the posterior sits on a few masks, each worse than eval mode), σ = 2 and flip
 /// probability 0.001 (the choice on the embedded default's held-out intact episodes,
 /// docs/quadruped.md), the MMSE mask; GD: Adam at 1e-3, one step per observation over the
 /// last 16.
 pub fn default_adaptation() -> AdaptationConfig {
     AdaptationConfig {
         filter: FilterConfig {
-            n_particles: 100,
-            sigma_obs: SigmaObs::Scalar(0.5),
+            n_particles: 1000,
+            sigma_obs: SigmaObs::Scalar(2.0),
             flip_prob: 0.001,
             ..FilterConfig::default()
         },
@@ -129,6 +130,14 @@ pub struct ExperimentConfig {
     /// at every control step).
     #[serde(default)]
     pub precision: Precision,
+    /// The legs the crippled setting draws from, uniformly per episode (default all four;
+    /// `[Leg::BackRight]` tests only the leg a multi-task collection holds out).
+    #[serde(default = "all_legs")]
+    pub crippled_legs: Vec<Leg>,
+}
+
+fn all_legs() -> Vec<Leg> {
+    Leg::ALL.to_vec()
 }
 
 impl Default for ExperimentConfig {
@@ -145,6 +154,7 @@ impl Default for ExperimentConfig {
             seed: 0,
             adaptation: default_adaptation(),
             precision: Precision::F32,
+            crippled_legs: all_legs(),
         }
     }
 }
@@ -195,6 +205,21 @@ impl ExperimentConfig {
                 "needs at least one planner, adaptation and setting".into(),
             );
         }
+        if self.crippled_legs.is_empty()
+            || (1..self.crippled_legs.len())
+                .any(|i| self.crippled_legs[..i].contains(&self.crippled_legs[i]))
+        {
+            return invalid(
+                "crippled_legs",
+                format!(
+                    "needs one or more distinct legs, got {:?}",
+                    self.crippled_legs
+                        .iter()
+                        .map(|l| l.index())
+                        .collect::<Vec<_>>()
+                ),
+            );
+        }
         if self.planners.contains(&PlannerKind::Random) {
             return invalid(
                 "planners",
@@ -216,11 +241,11 @@ pub struct Cell {
     pub setting: Setting,
 }
 
-/// The leg crippled in episode `episode` of the crippled setting: uniform over the four,
-/// from `seed`.
-pub fn crippled_leg(seed: u64, episode: usize) -> Leg {
+/// The leg crippled in episode `episode` of the crippled setting: uniform over `legs`
+/// (not empty), from `seed`.
+pub fn crippled_leg(seed: u64, episode: usize, legs: &[Leg]) -> Leg {
     let mut rng = tag::stream(seed, tag::CRIPPLE, episode as u64, 0);
-    Leg::ALL[rng.below(4) as usize]
+    legs[rng.below(legs.len() as u64) as usize]
 }
 
 /// What one control step did, handed to an episode's observer.
@@ -292,7 +317,7 @@ pub fn run_episode(
     let unit_seed = config.seed.wrapping_add(episode as u64);
     let cripple = match cell.setting {
         Setting::Intact => None,
-        Setting::Crippled => Some(crippled_leg(config.seed, episode)),
+        Setting::Crippled => Some(crippled_leg(config.seed, episode, &config.crippled_legs)),
     };
     let mut env = AntEnv::new(
         AntConfig {
@@ -534,17 +559,19 @@ pub struct TuneReport {
 }
 
 /// SMCD's observation noise σ and flip probability, and GD's learning rate, chosen on
-/// held-out intact data: on the last `episodes` episodes of `data` (the hold-out of
-/// [`train_dynamics`](super::train_dynamics) when `data` is the training collection),
+/// held-out intact data: on the last `episodes` episodes of `data` in its base setting
+/// (`env.cripple`, so a multi-task collection's intact episodes; the hold-out of
+/// [`train_dynamics`](super::train_dynamics) when `data` is the training collection and
+/// they lie in its last tenth),
 /// each candidate adapter is run along each episode in order, predicting every transition's
-/// delta before observing it. SMCD's σ and flip probability are those of greatest log
-/// evidence per transition (the marginal likelihood of the filter's state-space model, the
-/// usual fit of a particle filter's noise parameters); GD's learning rate the one of least
-/// one-step mean squared error (standardised target units; no likelihood to compare).
-/// On intact data the least error belongs to the least adaptation (none at all), so an
-/// error criterion for SMCD would pick its most timid setting; the evidence measures how
-/// well the filter's noise model explains the data instead. The particles, GD's steps and
-/// window are `base`'s. `progress(done, total)` follows the candidates.
+/// delta before observing it. Both adapters' settings are those of least one-step mean
+/// squared error (standardised target units) of the prediction the planner uses (SMCD's
+/// MMSE mask, GD's updated copy). SMCD's log evidence per transition is reported too but
+/// not used: it picks a σ near the model's residual (0.5 on the default model), whose
+/// posterior follows single masks that explained the last transitions and plans worse
+/// than no adaptation (docs/quadruped.md); the error criterion picks the flattest
+/// posterior of the grid (σ 2), which costs nothing on the intact robot. The particles,
+/// GD's steps and window are `base`'s. `progress(done, total)` follows the candidates.
 pub fn tune_on_holdout(
     model: &Arc<MaskedMlp>,
     data: &AntDataset,
@@ -553,16 +580,23 @@ pub fn tune_on_holdout(
     progress: Progress<'_>,
 ) -> Result<TuneReport> {
     check_model(model)?;
-    let n_ep = data.config().episodes;
+    // The base setting's episodes: all of them, or a multi-task collection's intact ones.
+    let base_setting: Vec<u32> = (0..data.config().episodes)
+        .filter(|&e| data.config().cripple_of_episode(e) == data.config().env.cripple)
+        .map(|e| e as u32)
+        .collect();
+    let n_ep = base_setting.len();
     if episodes == 0 || episodes > n_ep {
         return Err(Error::InvalidArgument {
             name: "episodes",
-            reason: format!("must lie in 1..={n_ep} (the data's episodes), got {episodes}"),
+            reason: format!(
+                "must lie in 1..={n_ep} (the data's episodes in its base setting), got {episodes}"
+            ),
         });
     }
-    let first = (n_ep - episodes) as u32;
+    let held = &base_setting[n_ep - episodes..];
     let rows: Vec<usize> = (0..data.len())
-        .filter(|&i| data.episodes()[i] >= first)
+        .filter(|&i| held.binary_search(&data.episodes()[i]).is_ok())
         .collect();
     let out_std: Vec<f64> = match model.standardization() {
         Some(st) => st.out_std().iter().map(|&s| f64::from(s)).collect(),
@@ -635,13 +669,12 @@ pub fn tune_on_holdout(
     let kinds: Vec<Adaptation> = candidates.iter().map(|c| c.0).collect();
     let kinds = &kinds;
     let of = |a: Adaptation| (0..kinds.len()).filter(move |&i| kinds[i] == a);
-    let most_evident = of(Adaptation::Smcd).max_by(|&i, &j| scored[i].1.total_cmp(&scored[j].1));
-    let least_error = of(Adaptation::Gd).min_by(|&i, &j| scored[i].0.total_cmp(&scored[j].0));
-    if let Some(i) = most_evident {
+    let least = |a| of(a).min_by(|&i: &usize, &j: &usize| scored[i].0.total_cmp(&scored[j].0));
+    if let Some(i) = least(Adaptation::Smcd) {
         chosen.filter.sigma_obs = candidates[i].1.filter.sigma_obs.clone();
         chosen.filter.flip_prob = candidates[i].1.filter.flip_prob;
     }
-    if let Some(i) = least_error {
+    if let Some(i) = least(Adaptation::Gd) {
         chosen.gd.lr = candidates[i].1.gd.lr;
     }
     Ok(TuneReport {

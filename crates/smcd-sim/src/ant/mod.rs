@@ -62,7 +62,10 @@ pub mod experiment;
 pub mod mpc;
 pub mod observation;
 
-pub use data::{AntDataset, CollectConfig, collect};
+pub use data::{
+    AntDataset, CollectConfig, collect, format_cripple_cycle, parse_cripple_cycle,
+    parse_leg_or_none,
+};
 pub use dynamics::{DynamicsConfig, DynamicsReport, RolloutError, open_loop_error, train_dynamics};
 pub use env::{AntConfig, AntEnv, AntState, Step};
 pub use experiment::{

@@ -73,6 +73,11 @@ if want steps; then
         torch=$(peer_ms "$TORCH_PY" "$SCRIPT" --impl torch "${gen[@]}" --masked $masked --steps 30)
       fi
       row "$shape $masked" "$json" "jax=$jax" "numpy=$np" "torch=$torch"
+      # The opt-in bf16 products (FilterConfig::precision), where the CPU has them.
+      if grep -q avx512_bf16 /proc/cpuinfo; then
+        json=$($smcd bench --workload "$dir" --steps 30 --json --precision bf16)
+        row "$shape $masked bf16" "$json" "jax=$jax" "numpy=$np" "torch=$torch"
+      fi
     done
   done
 fi

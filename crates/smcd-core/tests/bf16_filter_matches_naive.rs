@@ -53,10 +53,14 @@ fn bf16_particles_match_naive_within_rounding() {
         eprintln!("skipped: this CPU has no AVX-512 BF16");
         return;
     }
-    // Every hidden layer masked (the wide workload's layout), a mask in the middle only,
-    // and the first only (the later layers unmasked); shared ancestors and fresh masks.
-    let cases: [(&[usize], MaskSpec, f64, usize); 4] = [
+    // Every hidden layer masked (the wide workload's layout), the last only, a mask in the
+    // middle only, and the first only (the later layers unmasked); shared ancestors and
+    // fresh masks.
+    let cases: [(&[usize], MaskSpec, f64, usize); 6] = [
         (&[49, 96, 96, 96, 41], MaskSpec::All, 0.01, 300),
+        // The first mask feeding the output: the output itself is the bf16 product.
+        (&[49, 96, 96, 96, 41], MaskSpec::Last, 0.01, 300),
+        (&[2, 200, 200, 2], MaskSpec::Last, 0.01, 600),
         (&[49, 96, 96, 96, 41], MaskSpec::All, 0.3, 200),
         (&[5, 64, 80, 70, 7], MaskSpec::Layers(vec![1]), 0.02, 257),
         (&[5, 64, 80, 3], MaskSpec::Layers(vec![0]), 0.02, 130),

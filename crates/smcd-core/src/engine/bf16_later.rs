@@ -129,10 +129,11 @@ impl Bf16Later {
     }
 }
 
-/// The base (layer `k0 + 1`'s pre-activation without bias) in bf16: each particle's row
-/// `bf16(fold_j) · m_j` over all `w` units of the first masked activation (zero where a
-/// unit is dropped or inactive, so the active-column gather is not needed), times
-/// `W_{k0+1}` packed once (zero bias), with f32 sums.
+/// The base (layer `k0 + 1`'s pre-activation without bias, or, when that layer is the
+/// output, the output with its bias) in bf16: each particle's row `bf16(fold_j) · m_j`
+/// over all `w` units of the first masked activation (zero where a unit is dropped or
+/// inactive, so the active-column gather is not needed), times `W_{k0+1}` packed once,
+/// with f32 sums.
 #[derive(Debug)]
 pub(super) struct Bf16Base {
     /// `W_{k0+1}`, bias zero.
@@ -142,11 +143,16 @@ pub(super) struct Bf16Base {
 }
 
 impl Bf16Base {
-    /// For `model` whose first masked activation follows layer `k0` (and does not feed
-    /// the output layer).
-    pub(super) fn new(model: &MaskedMlp, k0: usize) -> Self {
+    /// For `model` whose first masked activation follows layer `k0`; the bias is added
+    /// when layer `k0 + 1` is the output (`with_bias`).
+    pub(super) fn new(model: &MaskedMlp, k0: usize, with_bias: bool) -> Self {
         let next = &model.layers[k0 + 1];
-        let packed = PackedBf16::new(&next.weight, &vec![0.0; next.n_out], next.n_out, next.n_in);
+        let bias = if with_bias {
+            next.bias.clone()
+        } else {
+            vec![0.0; next.n_out]
+        };
+        let packed = PackedBf16::new(&next.weight, &bias, next.n_out, next.n_in);
         let fold = vec![0u16; packed.input_stride()];
         Bf16Base { packed, fold }
     }

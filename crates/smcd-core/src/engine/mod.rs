@@ -82,6 +82,9 @@ enum BasePath {
     FoldedDots,
     /// Layer `k0 + 1`'s pre-activation without bias, by the active-column GEMM.
     ActiveGemm,
+    /// Layer `k0 + 1`'s pre-activation (without bias, or the output with its bias) as one
+    /// bf16 product per chunk ([`Precision::Bf16`]).
+    Bf16Product,
 }
 
 /// The particle forward pass of one network: what it precomputed, what it computed at the
@@ -116,7 +119,7 @@ pub(crate) struct Engine {
     /// the output.
     #[cfg(target_arch = "x86_64")]
     bf16: Option<bf16_later::Bf16Later>,
-    /// The base in bf16 under [`Precision::Bf16`] when the base is not the output.
+    /// The base in bf16 under [`Precision::Bf16`].
     #[cfg(target_arch = "x86_64")]
     bf16_base: Option<bf16_later::Bf16Base>,
 }
@@ -164,8 +167,8 @@ impl Engine {
             bf16: (precision == Precision::Bf16 && !base_is_output)
                 .then(|| bf16_later::Bf16Later::new(model, k0 + 1)),
             #[cfg(target_arch = "x86_64")]
-            bf16_base: (precision == Precision::Bf16 && !base_is_output)
-                .then(|| bf16_later::Bf16Base::new(model, k0)),
+            bf16_base: (precision == Precision::Bf16)
+                .then(|| bf16_later::Bf16Base::new(model, k0, base_is_output)),
         };
         #[cfg(not(target_arch = "x86_64"))]
         let _ = precision;
@@ -205,11 +208,18 @@ impl Engine {
         let sets = population
             .families
             .map_or(population.particles, |f| f.count);
-        self.base_path = if !self.base_is_output {
-            #[cfg(target_arch = "x86_64")]
-            if let Some(b) = &mut self.bf16_base {
-                b.prepare(&self.fold);
-            }
+        #[cfg(target_arch = "x86_64")]
+        let bf16 = if let Some(b) = &mut self.bf16_base {
+            b.prepare(&self.fold);
+            true
+        } else {
+            false
+        };
+        #[cfg(not(target_arch = "x86_64"))]
+        let bf16 = false;
+        self.base_path = if bf16 {
+            BasePath::Bf16Product
+        } else if !self.base_is_output {
             self.active_columns.prepare(
                 &self.next_columns,
                 &self.fold,
@@ -364,21 +374,22 @@ impl Engine {
                     .eval_dots(next, &self.first, masks, count, dst, parts.unpacked)
             }
             BasePath::Table => self.tables.eval_table(next, &self.first, masks, count, dst),
-            BasePath::ActiveGemm => {
+            BasePath::ActiveGemm => self.active_columns.eval(
+                &self.first,
+                &self.active,
+                self.base_rows,
+                masks,
+                count,
+                dst,
+                parts.gathered,
+                parts.unpacked,
+            ),
+            BasePath::Bf16Product =>
+            {
                 #[cfg(target_arch = "x86_64")]
                 if let Some(b) = &self.bf16_base {
-                    return b.eval(self.first.offset, masks, count, dst, parts.bf16);
+                    b.eval(self.first.offset, masks, count, dst, parts.bf16);
                 }
-                self.active_columns.eval(
-                    &self.first,
-                    &self.active,
-                    self.base_rows,
-                    masks,
-                    count,
-                    dst,
-                    parts.gathered,
-                    parts.unpacked,
-                )
             }
         }
     }

@@ -15,7 +15,7 @@ use std::arch::x86_64::*;
 use crate::kernels::bf16::{self, AMX_ROWS, NR, PackedBf16, panels};
 use crate::mlp::MaskedMlp;
 
-use super::chunk::ChunkScratch;
+use super::chunk::{BaseScratch, ChunkScratch};
 
 /// The packed weights of the layers after the base layer.
 #[derive(Debug)]
@@ -200,13 +200,6 @@ impl Bf16Base {
             col.copy_from_slice(&s.out[k * ldo..k * ldo + rows]);
         }
     }
-}
-
-/// Scratch of [`Bf16Base::eval`]: the chunk's input rows and output sums.
-#[derive(Debug, Default)]
-pub(crate) struct BaseScratch {
-    a: Vec<u16>,
-    out: Vec<f32>,
 }
 
 /// `row[j] = fold[j]` where bit `offset + j` of `words` is set, else 0 (whole blocks of

@@ -38,16 +38,22 @@ pub(crate) struct ChunkScratch {
     pub(crate) bf_b: Vec<u16>,
     pub(crate) bf_out: Vec<f32>,
     /// The bf16 base's rows.
-    #[cfg(target_arch = "x86_64")]
-    pub(crate) bf_base: super::bf16_later::BaseScratch,
+    pub(crate) bf_base: BaseScratch,
+}
+
+/// Scratch of the bf16 base (`Bf16Base::eval`): the chunk's input rows and output sums.
+#[derive(Debug, Default)]
+pub(crate) struct BaseScratch {
+    pub(crate) a: Vec<u16>,
+    pub(crate) out: Vec<f32>,
 }
 
 /// The scratch a base evaluation writes besides its output.
 pub(crate) struct BaseParts<'a> {
     pub(crate) gathered: &'a mut [f32],
     pub(crate) unpacked: &'a mut [f32],
-    #[cfg(target_arch = "x86_64")]
-    pub(crate) bf16: &'a mut super::bf16_later::BaseScratch,
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+    pub(crate) bf16: &'a mut BaseScratch,
 }
 
 impl ChunkScratch {
@@ -56,7 +62,6 @@ impl ChunkScratch {
         BaseParts {
             gathered: &mut self.gathered,
             unpacked: &mut self.unpacked,
-            #[cfg(target_arch = "x86_64")]
             bf16: &mut self.bf_base,
         }
     }
@@ -68,7 +73,6 @@ impl ChunkScratch {
             BaseParts {
                 gathered: &mut self.gathered,
                 unpacked: &mut self.unpacked,
-                #[cfg(target_arch = "x86_64")]
                 bf16: &mut self.bf_base,
             },
         )

@@ -1,6 +1,8 @@
 //! A counting global allocator shows zero heap allocations over 100 steady-state steps
 //! (with predictions and Jacobians, as a control loop makes them), on a multi-threaded
-//! pool and single-threaded, for both mask layouts. Only the threads of the pool under test
+//! pool and single-threaded, for both mask layouts, on a two-input network and on a wide
+//! one (49 → 3 hidden → 41, the quadruped model's shape), in f32 and, where the CPU has
+//! it, bf16. Only the threads of the pool under test
 //! are counted: other threads of the test process (another pool's workers starting up or
 //! exiting, the harness) allocate on their own schedule. A thread's first matrix product
 //! allocates faer's thread-local packing buffer once; the pool's workers make one before
@@ -13,6 +15,7 @@ use std::cell::Cell;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 use common::{normals, random_model};
+use smcd_core::plan::Precision;
 use smcd_core::{Activation, FilterConfig, Mask, MaskSpec, PredictMode, SmcdFilter};
 
 struct Counting;
@@ -50,7 +53,12 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static GLOBAL: Counting = Counting;
 
-fn count_allocations(pool: &rayon::ThreadPool, spec: MaskSpec) -> usize {
+fn count_allocations(
+    pool: &rayon::ThreadPool,
+    widths: &[usize],
+    spec: MaskSpec,
+    precision: Precision,
+) -> usize {
     // Every worker has started (it runs this), has made one matrix product (a thread's
     // first one allocates faer's thread-local packing buffer, once per thread) and is
     // marked as counted.
@@ -60,24 +68,25 @@ fn count_allocations(pool: &rayon::ThreadPool, spec: MaskSpec) -> usize {
         IN_TEST_POOL.with(|c| c.set(true));
     });
     let n = pool.install(|| {
-        let model = random_model(9, &[2, 128, 128, 2], spec, 0.5, Activation::Relu);
+        let model = random_model(9, widths, spec, 0.5, Activation::Relu);
+        let (n_in, n_out) = (model.n_in(), model.n_out());
         let cfg = FilterConfig {
             n_particles: 600,
+            sigma_obs: 2.0.into(),
+            precision,
             ..Default::default()
         };
         let mut f = SmcdFilter::new(model, cfg).unwrap();
-        let xs = normals(1, 220);
-        let zs = normals(2, 220);
-        let mut y = [0.0f32; 2];
-        let mut jac = [0.0f32; 4];
+        let xs = normals(1, 110 * n_in);
+        let zs = normals(2, 110 * n_out);
+        let mut y = vec![0.0f32; n_out];
+        let mut jac = vec![0.0f32; n_out * n_in];
         let mut run = |f: &mut SmcdFilter, t: usize| {
-            f.step(&xs[2 * t..2 * t + 2], &zs[2 * t..2 * t + 2])
-                .unwrap();
-            f.predict_into(&xs[2 * t..2 * t + 2], PredictMode::Mmse, &mut y)
-                .unwrap();
-            f.predict_into(&xs[2 * t..2 * t + 2], PredictMode::Mixture, &mut y)
-                .unwrap();
-            f.jacobian_into(&xs[2 * t..2 * t + 2], &mut jac).unwrap();
+            let x = &xs[n_in * t..n_in * (t + 1)];
+            f.step(x, &zs[n_out * t..n_out * (t + 1)]).unwrap();
+            f.predict_into(x, PredictMode::Mmse, &mut y).unwrap();
+            f.predict_into(x, PredictMode::Mixture, &mut y).unwrap();
+            f.jacobian_into(x, &mut jac).unwrap();
         };
         for t in 0..10 {
             run(&mut f, t);
@@ -109,12 +118,20 @@ fn no_allocation_in_steady_state() {
         .collect();
     for pool in &pools {
         let threads = pool.current_num_threads();
-        for spec in [MaskSpec::Last, MaskSpec::All] {
-            let n = count_allocations(pool, spec.clone());
-            assert_eq!(
-                n, 0,
-                "{threads} threads, {spec:?}: {n} allocations in 100 steps"
-            );
+        let mut precisions = vec![Precision::F32];
+        if Precision::bf16_available() {
+            precisions.push(Precision::Bf16);
+        }
+        for widths in [&[2, 128, 128, 2][..], &[49, 96, 96, 96, 41]] {
+            for &precision in &precisions {
+                for spec in [MaskSpec::Last, MaskSpec::All] {
+                    let n = count_allocations(pool, widths, spec.clone(), precision);
+                    assert_eq!(
+                        n, 0,
+                        "{threads} threads, {widths:?} {spec:?} {precision}: {n} allocations in 100 steps"
+                    );
+                }
+            }
         }
     }
 }

@@ -10,13 +10,17 @@ use common::{naive_forward, normals, random_model, rel_err};
 use smcd_core::{Activation, FilterConfig, MaskSpec, SmcdFilter};
 
 fn check(widths: &[usize], spec: MaskSpec, q: f64, n: usize, seed: u64) -> usize {
+    check_at(widths, spec, q, n, seed, 0.2)
+}
+
+fn check_at(widths: &[usize], spec: MaskSpec, q: f64, n: usize, seed: u64, sigma: f64) -> usize {
     let model = random_model(seed, widths, spec.clone(), 0.5, Activation::Relu);
     let d = model.mask_dim();
     let n_out = model.n_out();
     let cfg = FilterConfig {
         n_particles: n,
         flip_prob: q,
-        sigma_obs: 0.2.into(),
+        sigma_obs: sigma.into(),
         seed,
         ..Default::default()
     };
@@ -97,4 +101,18 @@ fn wide_output_layers_keep_their_tables_in_cache() {
     // Shared ancestors with wide inputs and outputs.
     let fams = check(&[49, 256, 256, 41], MaskSpec::Last, 0.01, 400, 8);
     assert!(fams < 400, "resampling never produced shared ancestors");
+}
+
+/// The quadruped model's shape (49 inputs, three hidden layers, 41 outputs) with spread
+/// weights (a large σ keeps many ancestors alive, so families are many and small), both
+/// layouts: the wide-input prefix, the 41-output tables and the later-layer GEMMs.
+#[test]
+fn wide_network_with_spread_weights() {
+    for (spec, seed) in [(MaskSpec::Last, 4), (MaskSpec::All, 5)] {
+        let fams = check_at(&[49, 64, 64, 64, 41], spec.clone(), 0.01, 400, seed, 8.0);
+        assert!(
+            fams < 400 && fams > 40,
+            "{spec:?}: {fams} families at the fewest"
+        );
+    }
 }

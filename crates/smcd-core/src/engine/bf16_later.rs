@@ -69,6 +69,16 @@ impl Bf16Later {
         rows * widest
     }
 
+    /// Grow `s`'s bf16 buffers for `count` particles (a no-op once grown).
+    pub(super) fn ensure(&self, s: &mut ChunkScratch, count: usize) {
+        let room = self.room(count);
+        if s.bf_a.len() < room {
+            s.bf_a.resize(room, 0);
+            s.bf_b.resize(room, 0);
+            s.bf_out.resize(room, 0.0);
+        }
+    }
+
     /// From the base in `s.act` (layer `from`'s pre-activation without bias, `width ×
     /// count`) to the outputs in `preds` (`n_out × count`), each particle's masks from
     /// `masks(k)`.
@@ -80,12 +90,7 @@ impl Bf16Later {
         preds: &mut [f32],
         s: &mut ChunkScratch,
     ) {
-        let room = self.room(count);
-        if s.bf_a.len() < room {
-            s.bf_a.resize(room, 0);
-            s.bf_b.resize(room, 0);
-            s.bf_out.resize(room, 0.0);
-        }
+        self.ensure(s, count);
         let from = self.from;
         let layer = &model.layers[from];
         let width = layer.n_out;
@@ -164,6 +169,18 @@ impl Bf16Base {
         }
     }
 
+    /// Grow `s` for `count` mask sets (a no-op once grown).
+    pub(super) fn ensure(&self, s: &mut BaseScratch, count: usize) {
+        let padded = count.div_ceil(AMX_ROWS) * AMX_ROWS;
+        let (stride, ldo) = (self.packed.input_stride(), panels(self.packed.n_out) * NR);
+        if s.a.len() < padded * stride {
+            s.a.resize(padded * stride, 0);
+        }
+        if s.out.len() < padded * ldo {
+            s.out.resize(padded * ldo, 0.0);
+        }
+    }
+
     /// The base of `count` mask sets into `dst` (`rows × count`, column per set).
     pub(super) fn eval<'m>(
         &self,
@@ -173,16 +190,9 @@ impl Bf16Base {
         dst: &mut [f32],
         s: &mut BaseScratch,
     ) {
-        let stride = self.packed.input_stride();
-        let rows = self.packed.n_out;
+        self.ensure(s, count);
+        let (stride, rows) = (self.packed.input_stride(), self.packed.n_out);
         let ldo = panels(rows) * NR;
-        let padded = count.div_ceil(AMX_ROWS) * AMX_ROWS;
-        if s.a.len() < padded * stride {
-            s.a.resize(padded * stride, 0);
-        }
-        if s.out.len() < padded * ldo {
-            s.out.resize(padded * ldo, 0.0);
-        }
         for k in 0..count {
             // SAFETY: `Bf16Base` exists only where `bf16::available()`.
             unsafe {

@@ -181,6 +181,15 @@ impl Engine {
         while self.scratch.len() < slot_count() {
             let mut s = ChunkScratch::default();
             s.ensure(model, CHUNK);
+            #[cfg(target_arch = "x86_64")]
+            {
+                if let Some(b) = &self.bf16 {
+                    b.ensure(&mut s, CHUNK);
+                }
+                if let Some(b) = &self.bf16_base {
+                    b.ensure(&mut s.bf_base, CHUNK);
+                }
+            }
             self.scratch.push(Mutex::new(s));
         }
     }

@@ -9,7 +9,12 @@ use common::{naive_forward, normals, random_masks, random_model};
 use smcd_core::{Activation, FilterConfig, MaskSpec, PredictMode, SigmaObs, SmcdFilter};
 
 fn run(spec: MaskSpec, sigma: SigmaObs, seed: u64) {
-    let model = random_model(seed, &[2, 24, 24, 3], spec, 0.5, Activation::Relu);
+    run_on(&[2, 24, 24, 3], spec, sigma, seed);
+}
+
+fn run_on(widths: &[usize], spec: MaskSpec, sigma: SigmaObs, seed: u64) {
+    let model = random_model(seed, widths, spec, 0.5, Activation::Relu);
+    let n_in = model.n_in();
     let (n, d, n_out) = (300, model.mask_dim(), model.n_out());
     let cfg = FilterConfig {
         n_particles: n,
@@ -37,7 +42,7 @@ fn run(spec: MaskSpec, sigma: SigmaObs, seed: u64) {
     // Observations from one "true" particle plus noise.
     let mut log_lik = vec![0.0f64; n];
     for t in 0..8 {
-        let x = normals(seed * 31 + t, 2);
+        let x = normals(seed * 31 + t, n_in);
         let x64: Vec<f64> = x.iter().map(|&v| f64::from(v)).collect();
         let truth = naive_forward(&model, &x64, Some(&masks64[17]));
         let noise = normals(seed * 37 + t, n_out);
@@ -113,4 +118,16 @@ fn last_layout_scalar_sigma() {
 #[test]
 fn all_layout_per_output_sigma() {
     run(MaskSpec::All, SigmaObs::PerOutput(vec![0.3, 0.8, 1.5]), 2);
+}
+
+/// The quadruped model's shape: 49 inputs, three hidden layers, 41 outputs, masks on every
+/// layer, a σ large enough that the weights stay spread over many of the fixed masks.
+#[test]
+fn wide_network_all_layout() {
+    run_on(
+        &[49, 32, 32, 32, 41],
+        MaskSpec::All,
+        SigmaObs::Scalar(3.0),
+        3,
+    );
 }

@@ -101,14 +101,7 @@ struct RunStart {
 
 /// Why `model`'s particles cannot run in bf16 on this CPU, if they cannot.
 fn check_bf16(model: &MaskedMlp) -> Result<()> {
-    if !Precision::bf16_available() {
-        return Err(Error::InvalidArgument {
-            name: "precision",
-            reason: "bf16 needs a CPU with AVX-512F, AVX-512BW and AVX-512 BF16 \
-                     (avx512_bf16 in /proc/cpuinfo); this one has not: use f32"
-                .into(),
-        });
-    }
+    Precision::check_bf16_available()?;
     if model.activation() != crate::Activation::Relu {
         return Err(Error::InvalidArgument {
             name: "precision",

@@ -93,6 +93,19 @@ impl Precision {
         }
     }
 
+    /// An error saying that bf16 needs AVX-512 BF16, on a CPU without it.
+    pub(crate) fn check_bf16_available() -> Result<()> {
+        if Precision::bf16_available() {
+            return Ok(());
+        }
+        Err(Error::InvalidArgument {
+            name: "precision",
+            reason: "bf16 needs a CPU with AVX-512F, AVX-512BW and AVX-512 BF16 \
+                     (avx512_bf16 in /proc/cpuinfo); this one has not: use f32"
+                .into(),
+        })
+    }
+
     /// Whether this CPU runs the bf16 products.
     pub fn bf16_available() -> bool {
         #[cfg(target_arch = "x86_64")]
@@ -763,14 +776,7 @@ fn bias_act_scale_columns(z: &mut [f32], n: usize, bias: &[f32], scale: &[f32], 
 
 /// The weights of `model` packed for [`Precision::Bf16`], or why it cannot run there.
 fn pack_bf16(model: &MaskedMlp) -> Result<PackedMlp> {
-    if !Precision::bf16_available() {
-        return Err(Error::InvalidArgument {
-            name: "precision",
-            reason: "bf16 needs a CPU with AVX-512F, AVX-512BW and AVX-512 BF16 \
-                     (avx512_bf16 in /proc/cpuinfo); this one has not: use f32"
-                .into(),
-        });
-    }
+    Precision::check_bf16_available()?;
     if model.activation() != Activation::Relu || model.layers().len() < 2 {
         return Err(Error::InvalidArgument {
             name: "precision",

@@ -57,7 +57,8 @@ impl Bf16Later {
         }
     }
 
-    /// Bytes of bf16 rows (values) one chunk of `count` particles needs per buffer.
+    /// Values (bf16, or f32 for the output rows) one chunk of `count` particles needs per
+    /// buffer.
     fn room(&self, count: usize) -> usize {
         let rows = count.div_ceil(AMX_ROWS) * AMX_ROWS;
         let widest = self
@@ -141,7 +142,7 @@ impl Bf16Later {
 /// with f32 sums.
 #[derive(Debug)]
 pub(super) struct Bf16Base {
-    /// `W_{k0+1}`, bias zero.
+    /// `W_{k0+1}`, with its bias when it is the output layer, else a zero bias.
     packed: PackedBf16,
     /// `bf16(fold_j)`, padded with zeros to the packed input stride.
     fold: Vec<u16>,

@@ -33,7 +33,7 @@ pub(crate) struct ChunkScratch {
     /// One particle's mask of one layer as 0.0/1.0.
     pub(crate) unpacked: Vec<f32>,
     /// bf16 activations of the chunk, a particle per row, ping-pong, and the bf16
-    /// output layer's f32 rows (grown by the bf16 path on its first chunk).
+    /// output layer's f32 rows (empty in f32; grown with the scratch under bf16).
     pub(crate) bf_a: Vec<u16>,
     pub(crate) bf_b: Vec<u16>,
     pub(crate) bf_out: Vec<f32>,

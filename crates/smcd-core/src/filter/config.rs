@@ -125,12 +125,13 @@ pub struct FilterConfig {
     pub seed: u64,
     /// Initial masks.
     pub init: MaskInit,
-    /// Arithmetic of the particles' products after the first masked layer's (the
-    /// layers a particle's own later masks reach): `f32` (default), or `bf16`, the
-    /// planner's bf16 products with f32 sums (AMX, or AVX-512 BF16; a CPU without
-    /// AVX-512 BF16 is an error). The prefix, the first masked layer's product, the
-    /// likelihoods and the estimates stay f32, as do MMSE-mask predictions and
-    /// Jacobians. No effect when the first mask feeds the output layer.
+    /// Arithmetic of the particles' products (the layer after the first mask, and every
+    /// later layer): `f32` (default), or `bf16`, the planner's bf16 products with f32
+    /// sums (AMX, or AVX-512 BF16; a CPU without AVX-512 BF16, or a network that is not
+    /// ReLU, is an error). The prefix before the first mask, the flip corrections, the
+    /// likelihoods and the estimates stay f32, as do MMSE-mask predictions and Jacobians.
+    /// The filter's numbers change with the arithmetic (predictions within about 1 % of
+    /// f32's), so a bf16 filter follows a different path than an f32 one.
     #[serde(default)]
     pub precision: Precision,
 }

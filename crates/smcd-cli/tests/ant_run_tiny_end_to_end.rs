@@ -207,4 +207,16 @@ fn ant_run_bad_flags_are_one_line_errors() {
     );
     let err = one_line_error(&["ant", "run", "--out", out, "--adapt", "magic"]);
     assert!(err.contains("magic"), "{err}");
+    let err = one_line_error(&["ant", "run", "--out", out, "--cripple-cycle", "none,7"]);
+    assert_eq!(
+        err,
+        "error: --cripple-cycle: invalid argument leg: expected none, 0-3 or front-left, front-right, back-left, back-right; got \"7\""
+    );
+    let err = one_line_error(&["ant", "run", "--out", out, "--test-legs", "3,3"]);
+    assert_eq!(
+        err,
+        "error: invalid argument crippled_legs: needs one or more distinct legs, got [3, 3]"
+    );
+    // Nothing was collected or trained before the settings were checked.
+    assert!(std::fs::read_dir(out).unwrap().next().is_none());
 }

@@ -158,7 +158,12 @@ fn leg_name(leg: Option<Leg>) -> String {
 pub fn parse_leg_or_none(s: &str) -> Result<Option<Leg>> {
     match s.trim() {
         "none" | "intact" => Ok(None),
-        s => s.parse::<Leg>().map(Some),
+        t => t.parse::<Leg>().map(Some).map_err(|_| Error::InvalidArgument {
+            name: "leg",
+            reason: format!(
+                "expected none, 0-3 or front-left, front-right, back-left, back-right; got {s:?}"
+            ),
+        }),
     }
 }
 

@@ -226,3 +226,62 @@ fn bf16_refuses_what_it_does_not_run() {
     let err = "fp16".parse::<Precision>().unwrap_err();
     assert!(err.to_string().contains("fp16"), "{err}");
 }
+
+/// Weights packed once (`PackedWeights`) and reused by objectives at other states and
+/// masks give the same bits as packing in each objective; a packing of another shape is
+/// an error naming both shapes.
+#[test]
+fn packed_weights_reused_give_the_same_bits() {
+    use smcd_core::plan::PackedWeights;
+    if !Precision::bf16_available() {
+        eprintln!("skipped: this CPU has no AVX-512 BF16");
+        return;
+    }
+    let model = random_model(
+        21,
+        &[S + A, 64, 48, S],
+        MaskSpec::All,
+        0.5,
+        Activation::Relu,
+    );
+    let reward = LinearDeltaReward::coordinate(S, 0, 1.0, 0.05).unwrap();
+    let packed = PackedWeights::new(&model).unwrap();
+    let mut rng = Rng::from_seed(5);
+    for seed in 0..3 {
+        let (s0, actions) = setup(30 + seed);
+        let mask: Vec<f32> = (0..model.mask_dim())
+            .map(|_| rng.uniform() as f32)
+            .collect();
+        let run = |rollout: ModelRollout<'_, _>| {
+            let mut got = vec![0.0f32; N];
+            rollout
+                .returns_into(&actions, &mut got, &mut RolloutScratch::default())
+                .unwrap();
+            got.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+        };
+        let fresh = ModelRollout::new(&model, Mask::Shared(&mask), &s0, &reward)
+            .unwrap()
+            .with_precision(Precision::Bf16)
+            .unwrap();
+        let reused = ModelRollout::new(&model, Mask::Shared(&mask), &s0, &reward)
+            .unwrap()
+            .with_packed(&packed)
+            .unwrap();
+        assert_eq!(reused.precision(), Precision::Bf16);
+        assert_eq!(run(fresh), run(reused));
+    }
+    let other = random_model(22, &[S + A, 32, S], MaskSpec::Last, 0.5, Activation::Relu);
+    let (s0, _) = setup(1);
+    let err = ModelRollout::new(&other, Mask::Eval, &s0, &reward)
+        .unwrap()
+        .with_packed(&packed)
+        .unwrap_err();
+    assert_eq!(
+        err.to_string(),
+        format!(
+            "shape mismatch for packed weights' widths: expected {:?} (the model's), got {:?}",
+            [S + A, 32, S],
+            [S + A, 64, 48, S]
+        )
+    );
+}

@@ -129,3 +129,34 @@ fn crippled_legs_restrict_the_draw() {
         }
     }
 }
+
+/// Under bf16 rollouts (None's and SMCD's weights packed once per episode, GD's at every
+/// step) every cell is finite and the same on 1 and 2 threads.
+#[test]
+fn bf16_rollouts_run_every_adaptation() {
+    if !smcd_core::plan::Precision::bf16_available() {
+        eprintln!("skipped: this CPU has no AVX-512 BF16");
+        return;
+    }
+    let (model, _) = common::tiny_ant_model();
+    let mut config = common::tiny_ant_experiment();
+    config.planners = vec![smcd_sim::ant::PlannerKind::Rs];
+    config.precision = smcd_core::plan::Precision::Bf16;
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| run_experiment(&model, &config, &|_, _| {}).unwrap())
+    };
+    let one = run(1);
+    assert_eq!(one.results.len(), 6);
+    for c in &one.results {
+        assert!(c.returns.iter().all(|r| r.is_finite()), "{c:?}");
+    }
+    let two = run(2);
+    for (a, b) in one.results.iter().zip(&two.results) {
+        assert_eq!(a.returns, b.returns);
+        assert_eq!(a.reward_per_step, b.reward_per_step);
+    }
+}

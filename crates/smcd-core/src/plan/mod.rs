@@ -70,7 +70,7 @@ pub use mppi::MppiConfig;
 pub use objective::{FnObjective, Objective, PlanScratch};
 pub use planner::{DEFAULT_CHUNK_SIZE, Method, Planner};
 pub use reward::{Candidate, FnReward, LinearDeltaReward, Reward, Transitions};
-pub use rollout::{ModelRollout, Precision, RolloutScratch};
+pub use rollout::{ModelRollout, PackedWeights, Precision, RolloutScratch};
 pub use shooting::ShootingConfig;
 
 use crate::error::{Error, Result};

@@ -150,6 +150,35 @@ struct PackedMlp {
 #[derive(Debug)]
 struct PackedMlp;
 
+/// A model's weights packed once for [`Precision::Bf16`] rollouts
+/// ([`PackedWeights::new`]), to be reused by every objective over the same weights
+/// ([`ModelRollout::with_packed`]): a control loop whose model does not change between
+/// steps (eval mode, or a filter's mask over fixed weights) packs once instead of at
+/// every planning call.
+#[derive(Debug, Clone)]
+pub struct PackedWeights {
+    packed: Arc<PackedMlp>,
+    /// The shape the weights were packed from: `[n_in, widths…]`.
+    widths: Vec<usize>,
+}
+
+impl PackedWeights {
+    /// Pack `model`'s weights (fails as [`ModelRollout::with_precision`] does).
+    pub fn new(model: &MaskedMlp) -> Result<Self> {
+        Ok(PackedWeights {
+            packed: Arc::new(pack_bf16(model)?),
+            widths: widths_of(model),
+        })
+    }
+}
+
+/// `[n_in, widths of every layer…]`.
+fn widths_of(model: &MaskedMlp) -> Vec<usize> {
+    std::iter::once(model.n_in())
+        .chain(model.layers().iter().map(|l| l.n_out()))
+        .collect()
+}
+
 /// The planning objective of a learned dynamics model: the return of each candidate
 /// action sequence rolled out from `state` through `model` under `mask` ([`Mask::Eval`],
 /// or one [`Mask::Shared`] mask such as a filter's MMSE mask).
@@ -270,6 +299,22 @@ impl<'a, R: Reward> ModelRollout<'a, R> {
             Precision::F32 => None,
             Precision::Bf16 => Some(Arc::new(pack_bf16(self.model)?)),
         };
+        Ok(self)
+    }
+
+    /// Run the products in bf16 on weights packed before ([`PackedWeights::new`] of this
+    /// objective's model, or of a model with the same weights): no packing here. A
+    /// packing of another shape is an error; the caller answers for the values.
+    pub fn with_packed(mut self, packed: &PackedWeights) -> Result<Self> {
+        let widths = widths_of(self.model);
+        if packed.widths != widths {
+            return Err(shape(
+                "packed weights' widths",
+                format!("{widths:?} (the model's)"),
+                format!("{:?}", packed.widths),
+            ));
+        }
+        self.packed = Some(Arc::clone(&packed.packed));
         Ok(self)
     }
 

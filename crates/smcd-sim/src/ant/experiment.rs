@@ -25,7 +25,7 @@ use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 use smcd_core::plan::{
-    ActionBounds, ModelRollout, PlanScratch, Planner, Precision, RolloutScratch,
+    ActionBounds, ModelRollout, PackedWeights, PlanScratch, Planner, Precision, RolloutScratch,
 };
 use smcd_core::{Adapter, Error, FilterConfig, GdConfig, MaskedMlp, PredictMode, Result, SigmaObs};
 
@@ -126,8 +126,8 @@ pub struct ExperimentConfig {
     pub seed: u64,
     /// SMCD's filter and GD's settings (the filter's seed is mixed with each episode's).
     pub adaptation: AdaptationConfig,
-    /// Arithmetic of the planner's rollouts (`bf16` packs the adapter's current weights
-    /// at every control step).
+    /// Arithmetic of the planner's rollouts (under `bf16`, None's and SMCD's weights are
+    /// packed once per episode, GD's updated copy at every control step).
     #[serde(default)]
     pub precision: Precision,
     /// The legs the crippled setting draws from, uniformly per episode (default all four;
@@ -327,6 +327,10 @@ pub fn run_episode(
         unit_seed,
     )?;
     let mut adapter = LearnedAdapter::new(cell.adaptation, model, &config.adaptation, unit_seed)?;
+    let fixed_weights = match (config.precision, cell.adaptation) {
+        (Precision::Bf16, Adaptation::None | Adaptation::Smcd) => Some(PackedWeights::new(model)?),
+        _ => None,
+    };
     let bounds = ActionBounds::symmetric(ACTION_DIM, 1.0)?;
     let planner_seed = tag::stream(config.seed, tag::PLANNER, episode as u64, 0).next_u64();
     let mut planner = Planner::new(method, config.horizon, bounds, planner_seed)?;
@@ -349,8 +353,13 @@ pub fn run_episode(
         let view = adapter
             .model_view()
             .expect("None, GD and SMCD (MMSE) adapters have a model view");
-        let objective = ModelRollout::new(view.model, view.mask, &obs, &reward)?
-            .with_precision(config.precision)?;
+        let objective = ModelRollout::new(view.model, view.mask, &obs, &reward)?;
+        let objective = match (&fixed_weights, config.precision) {
+            // None's and SMCD's weights are the trained model's at every step (SMCD
+            // changes only the mask): packed once per episode.
+            (Some(packed), Precision::Bf16) => objective.with_packed(packed)?,
+            (_, precision) => objective.with_precision(precision)?,
+        };
         let action: [f32; ACTION_DIM] = {
             let a = planner.plan(&objective, &mut scratch)?;
             std::array::from_fn(|d| a[d])

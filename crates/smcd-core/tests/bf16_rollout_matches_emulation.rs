@@ -169,26 +169,31 @@ fn check(model: &MaskedMlp, mask: Mask<'_>, seed: u64) {
     }
 }
 
+/// Asking `model`'s rollout for bf16 is the `precision` argument error.
+fn assert_bf16_refused(model: &MaskedMlp) {
+    let (s0, _) = setup(1);
+    let reward = LinearDeltaReward::coordinate(S, 0, 1.0, 0.0).unwrap();
+    let err = ModelRollout::new(model, Mask::Eval, &s0, &reward)
+        .unwrap()
+        .with_precision(Precision::Bf16)
+        .unwrap_err();
+    assert!(
+        matches!(
+            err,
+            Error::InvalidArgument {
+                name: "precision",
+                ..
+            }
+        ),
+        "{err}"
+    );
+}
+
 #[test]
 fn bf16_rollout_matches_the_emulated_roundings() {
     if !Precision::bf16_available() {
         let model = random_model(1, &[S + A, 40, S], MaskSpec::Last, 0.5, Activation::Relu);
-        let (s0, _) = setup(1);
-        let reward = LinearDeltaReward::coordinate(S, 0, 1.0, 0.0).unwrap();
-        let err = ModelRollout::new(&model, Mask::Eval, &s0, &reward)
-            .unwrap()
-            .with_precision(Precision::Bf16)
-            .unwrap_err();
-        assert!(
-            matches!(
-                err,
-                Error::InvalidArgument {
-                    name: "precision",
-                    ..
-                }
-            ),
-            "{err}"
-        );
+        assert_bf16_refused(&model);
         eprintln!("this CPU has no AVX-512 BF16: only the error is tested");
         return;
     }
@@ -204,23 +209,8 @@ fn bf16_rollout_matches_the_emulated_roundings() {
 
 #[test]
 fn bf16_refuses_what_it_does_not_run() {
-    let (s0, _) = setup(1);
-    let reward = LinearDeltaReward::coordinate(S, 0, 1.0, 0.0).unwrap();
     let tanh = random_model(1, &[S + A, 40, S], MaskSpec::Last, 0.5, Activation::Tanh);
-    let err = ModelRollout::new(&tanh, Mask::Eval, &s0, &reward)
-        .unwrap()
-        .with_precision(Precision::Bf16)
-        .unwrap_err();
-    assert!(
-        matches!(
-            err,
-            Error::InvalidArgument {
-                name: "precision",
-                ..
-            }
-        ),
-        "{err}"
-    );
+    assert_bf16_refused(&tanh);
     assert_eq!("bf16".parse::<Precision>().unwrap(), Precision::Bf16);
     assert_eq!("f32".parse::<Precision>().unwrap(), Precision::F32);
     let err = "fp16".parse::<Precision>().unwrap_err();

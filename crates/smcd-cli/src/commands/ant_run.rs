@@ -274,7 +274,7 @@ fn tune(
     let n_ep = key.collect.episodes;
     let held = ((n_ep as f64) * key.dynamics.holdout_fraction).floor() as usize;
     let intact_held = (n_ep - held..n_ep)
-        .filter(|&e| key.collect.cripple_of_episode(e) == key.collect.env.cripple)
+        .filter(|&e| key.collect.in_base_setting(e))
         .count();
     let episodes = intact_held.clamp(1, TUNE_EPISODES);
     let stage = reporter.bar("tune", experiment::TUNE_CANDIDATES as u64);

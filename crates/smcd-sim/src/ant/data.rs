@@ -138,6 +138,12 @@ impl CollectConfig {
         Ok(())
     }
 
+    /// Whether episode `e` is in the collection's base setting, `env.cripple`: every
+    /// episode without a cycle, a multi-task collection's intact ones with one.
+    pub fn in_base_setting(&self, e: usize) -> bool {
+        self.cripple_of_episode(e) == self.env.cripple
+    }
+
     /// The crippled leg of episode `e`: `cripple_cycle[e % len]`, or `env.cripple` when
     /// the cycle is empty.
     pub fn cripple_of_episode(&self, e: usize) -> Option<Leg> {

@@ -354,11 +354,11 @@ pub fn run_episode(
             .model_view()
             .expect("None, GD and SMCD (MMSE) adapters have a model view");
         let objective = ModelRollout::new(view.model, view.mask, &obs, &reward)?;
-        let objective = match (&fixed_weights, config.precision) {
+        let objective = match &fixed_weights {
             // None's and SMCD's weights are the trained model's at every step (SMCD
             // changes only the mask): packed once per episode.
-            (Some(packed), Precision::Bf16) => objective.with_packed(packed)?,
-            (_, precision) => objective.with_precision(precision)?,
+            Some(packed) => objective.with_packed(packed)?,
+            None => objective.with_precision(config.precision)?,
         };
         let action: [f32; ACTION_DIM] = {
             let a = planner.plan(&objective, &mut scratch)?;
@@ -591,7 +591,7 @@ pub fn tune_on_holdout(
     check_model(model)?;
     // The base setting's episodes: all of them, or a multi-task collection's intact ones.
     let base_setting: Vec<u32> = (0..data.config().episodes)
-        .filter(|&e| data.config().cripple_of_episode(e) == data.config().env.cripple)
+        .filter(|&e| data.config().in_base_setting(e))
         .map(|e| e as u32)
         .collect();
     let n_ep = base_setting.len();

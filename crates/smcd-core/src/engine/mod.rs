@@ -12,10 +12,13 @@
 //!
 //! - [`prefix`]: layers `0 ..= k0`, once per input (with [`block_sums`] for layer 1 of a
 //!   two-input ReLU network).
-//! - The base, one of three ways. When layer `k0 + 1` is the output layer, [`tables`]:
-//!   one look-up per 8 (or 4) mask bits in tabulated partial sums, or, for fewer than 32
-//!   mask sets, dot products with the folded weight. Otherwise [`gemm`]: one GEMM per
-//!   chunk over the active columns (`h_j ≠ 0`), then the later layers as GEMMs per chunk.
+//! - The base, one of four ways. When layer `k0 + 1` is the output layer: for at most
+//!   four outputs on AVX-512, `masked_sums` (the folded rows summed under each set's
+//!   bits, 16 units per masked add, in either precision); else [`tables`]: one look-up
+//!   per 8 (or 4) mask bits in tabulated partial sums, or, for fewer than 32 mask sets,
+//!   dot products with the folded weight. Otherwise [`gemm`]: one GEMM per chunk over the
+//!   active columns (`h_j ≠ 0`), then the later layers as GEMMs per chunk. Under
+//!   [`Precision::Bf16`], the base that is not a masked sum is one bf16 product.
 //! - [`corrections`]: when particles share ancestors and few bits flip, the base once per
 //!   family and `± fold_j W[:, j]` per flipped bit.
 
@@ -25,6 +28,8 @@ mod block_sums;
 mod chunk;
 mod corrections;
 mod gemm;
+#[cfg(target_arch = "x86_64")]
+mod masked_sums;
 mod prefix;
 mod tables;
 
@@ -80,6 +85,8 @@ enum BasePath {
     Table,
     /// The output, by dot products with the folded weight ([`Tables::eval_dots`]).
     FoldedDots,
+    /// The output of a few outputs, by AVX-512 masked sums of the folded rows.
+    MaskedSums,
     /// Layer `k0 + 1`'s pre-activation without bias, by the active-column GEMM.
     ActiveGemm,
     /// Layer `k0 + 1`'s pre-activation (without bias, or the output with its bias) as one
@@ -119,9 +126,13 @@ pub(crate) struct Engine {
     /// the output.
     #[cfg(target_arch = "x86_64")]
     bf16: Option<bf16_later::Bf16Later>,
-    /// The base in bf16 under [`Precision::Bf16`].
+    /// The base in bf16 under [`Precision::Bf16`] (unless it is a masked sum).
     #[cfg(target_arch = "x86_64")]
     bf16_base: Option<bf16_later::Bf16Base>,
+    /// The output by masked sums, where it has at most four outputs and the CPU has
+    /// AVX-512F (in either precision: exact f32, and cheaper than a bf16 product there).
+    #[cfg(target_arch = "x86_64")]
+    masked_sums: Option<masked_sums::MaskedSums>,
 }
 
 impl Engine {
@@ -140,6 +151,13 @@ impl Engine {
             }
         }
         let base_is_output = k0 + 1 == model.layers.len() - 1;
+        #[cfg(target_arch = "x86_64")]
+        let masked_sums = base_is_output
+            .then(|| masked_sums::MaskedSums::new(&first, rows))
+            .flatten();
+        #[cfg(target_arch = "x86_64")]
+        let bf16_base = (precision == Precision::Bf16 && masked_sums.is_none())
+            .then(|| bf16_later::Bf16Base::new(model, k0, base_is_output));
         let mut engine = Engine {
             first,
             base_rows: rows,
@@ -167,8 +185,9 @@ impl Engine {
             bf16: (precision == Precision::Bf16 && !base_is_output)
                 .then(|| bf16_later::Bf16Later::new(model, k0 + 1)),
             #[cfg(target_arch = "x86_64")]
-            bf16_base: (precision == Precision::Bf16)
-                .then(|| bf16_later::Bf16Base::new(model, k0, base_is_output)),
+            bf16_base,
+            #[cfg(target_arch = "x86_64")]
+            masked_sums,
         };
         #[cfg(not(target_arch = "x86_64"))]
         let _ = precision;
@@ -218,16 +237,19 @@ impl Engine {
             .families
             .map_or(population.particles, |f| f.count);
         #[cfg(target_arch = "x86_64")]
-        let bf16 = if let Some(b) = &mut self.bf16_base {
+        let fixed = if let Some(m) = &mut self.masked_sums {
+            m.prepare(&model.layers[self.first.layer + 1], &self.fold);
+            Some(BasePath::MaskedSums)
+        } else if let Some(b) = &mut self.bf16_base {
             b.prepare(&self.fold);
-            true
+            Some(BasePath::Bf16Product)
         } else {
-            false
+            None
         };
         #[cfg(not(target_arch = "x86_64"))]
-        let bf16 = false;
-        self.base_path = if bf16 {
-            BasePath::Bf16Product
+        let fixed = None;
+        self.base_path = if let Some(path) = fixed {
+            path
         } else if !self.base_is_output {
             self.active_columns.prepare(
                 &self.next_columns,
@@ -383,6 +405,13 @@ impl Engine {
                     .eval_dots(next, &self.first, masks, count, dst, parts.unpacked)
             }
             BasePath::Table => self.tables.eval_table(next, &self.first, masks, count, dst),
+            BasePath::MaskedSums =>
+            {
+                #[cfg(target_arch = "x86_64")]
+                if let Some(m) = &self.masked_sums {
+                    m.eval(next, masks, count, dst);
+                }
+            }
             BasePath::ActiveGemm => self.active_columns.eval(
                 &self.first,
                 &self.active,

@@ -131,7 +131,9 @@ pub struct FilterConfig {
     /// ReLU, is an error). The prefix before the first mask, the flip corrections, the
     /// likelihoods and the estimates stay f32, as do MMSE-mask predictions and Jacobians.
     /// The filter's numbers change with the arithmetic (predictions within about 1 % of
-    /// f32's), so a bf16 filter follows a different path than an f32 one.
+    /// f32's), so a bf16 filter follows a different path than an f32 one. Where the first
+    /// mask's layer feeds an output of at most four values (on AVX-512), the output is an
+    /// f32 masked sum in either precision: cheaper there than any product, and exact.
     #[serde(default)]
     pub precision: Precision,
 }

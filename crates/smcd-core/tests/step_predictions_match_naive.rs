@@ -103,6 +103,25 @@ fn wide_output_layers_keep_their_tables_in_cache() {
     assert!(fams < 400, "resampling never produced shared ancestors");
 }
 
+/// Output widths on each side of the engine's thresholds, with shared ancestors: up to
+/// four outputs take the masked sums (here over 100 units, not a whole number of mask
+/// words, and over one word) and the 4-wide corrections; six take the tables and the
+/// 8-wide corrections.
+#[test]
+fn small_output_widths_with_shared_ancestors() {
+    for (widths, seed) in [
+        (&[2, 100, 100, 4][..], 9),
+        (&[2, 64, 1][..], 10),
+        (&[3, 130, 130, 6][..], 11),
+    ] {
+        let fams = check(widths, MaskSpec::Last, 0.01, 400, seed);
+        assert!(
+            fams < 400,
+            "{widths:?}: resampling never produced shared ancestors"
+        );
+    }
+}
+
 /// The quadruped model's shape (49 inputs, three hidden layers, 41 outputs) with spread
 /// weights (a large σ keeps many ancestors alive, so families are many and small), both
 /// layouts: the wide-input prefix, the 41-output tables and the later-layer GEMMs.

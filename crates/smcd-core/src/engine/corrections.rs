@@ -11,8 +11,11 @@ use super::chunk::ChunkMasks;
 /// The columns of the layer after the first mask, for the corrections.
 #[derive(Debug)]
 pub(super) struct Corrections {
-    /// When that layer has at most 8 outputs: column `j` padded to 8, so that a flip's
-    /// correction is one 8-wide multiply-add on a register accumulator.
+    /// When that layer has at most 4 outputs: column `j` padded to 4, so that a flip's
+    /// correction is one 4-wide multiply-add on a register accumulator, from a table a
+    /// quarter of L1 (16 KiB for 1024 units).
+    columns4: Vec<[f32; 4]>,
+    /// When it has 5 to 8 outputs: column `j` padded to 8, likewise.
     columns8: Vec<[f32; 8]>,
 }
 
@@ -26,16 +29,24 @@ pub(super) struct Terms<'a> {
     pub(super) rows: usize,
 }
 
+/// Column `j` of `columns` (`rows` each) padded with zeros to `L`, for every `j < width`.
+fn padded<const L: usize>(columns: &[f32], rows: usize, width: usize) -> Vec<[f32; L]> {
+    (0..width)
+        .map(|j| std::array::from_fn(|o| if o < rows { columns[j * rows + o] } else { 0.0 }))
+        .collect()
+}
+
 impl Corrections {
     /// For a next layer given by `columns` (`rows` each, `width` columns).
     pub(super) fn new(columns: &[f32], rows: usize, width: usize) -> Self {
         Corrections {
-            columns8: if rows <= 8 {
-                (0..width)
-                    .map(|j| {
-                        std::array::from_fn(|o| if o < rows { columns[j * rows + o] } else { 0.0 })
-                    })
-                    .collect()
+            columns4: if rows <= 4 {
+                padded(columns, rows, width)
+            } else {
+                Vec::new()
+            },
+            columns8: if (5..=8).contains(&rows) {
+                padded(columns, rows, width)
             } else {
                 Vec::new()
             },
@@ -46,33 +57,15 @@ impl Corrections {
     /// `terms.rows` each) at every flip.
     #[inline(always)]
     pub(super) fn apply(&self, terms: Terms<'_>, chunk: &mut impl ChunkMasks, bases: &mut [f32]) {
-        let rows = terms.rows;
         with_simd(
             #[inline(always)]
             || {
-                if !self.columns8.is_empty() {
-                    // One particle's corrections build up in registers and are added to
-                    // its base when the flips move on to the next particle.
-                    let mut acc = [0.0f32; 8];
-                    let mut cur = 0usize;
-                    let add = |bases: &mut [f32], k: usize, acc: &mut [f32; 8]| {
-                        for (c, a) in bases[k * rows..(k + 1) * rows].iter_mut().zip(&*acc) {
-                            *c += a;
-                        }
-                        *acc = [0.0; 8];
-                    };
-                    chunk.transition(
-                        #[inline(always)]
-                        |k, pos, on| {
-                            if k != cur {
-                                add(bases, cur, &mut acc);
-                                cur = k;
-                            }
-                            self.correct8(terms, &mut acc, pos, on);
-                        },
-                    );
-                    add(bases, cur, &mut acc);
+                if !self.columns4.is_empty() {
+                    apply_in_registers(&self.columns4, terms, chunk, bases);
+                } else if !self.columns8.is_empty() {
+                    apply_in_registers(&self.columns8, terms, chunk, bases);
                 } else {
+                    let rows = terms.rows;
                     chunk.transition(
                         #[inline(always)]
                         |k, pos, on| {
@@ -83,18 +76,43 @@ impl Corrections {
             },
         );
     }
+}
 
-    /// [`correct`] into an 8-wide accumulator: the flips of one particle then add up in a
-    /// register, not through memory.
-    #[inline(always)]
-    fn correct8(&self, terms: Terms<'_>, acc: &mut [f32; 8], pos: usize, on: bool) {
-        let Some((j, f)) = flip_term(terms, pos, on) else {
-            return;
-        };
-        for (a, &w) in acc.iter_mut().zip(&self.columns8[j]) {
-            *a += f * w;
+/// [`Corrections::apply`] with the columns padded to `L`: one particle's corrections build
+/// up in an `L`-wide register and are added to its base when the flips move on to the
+/// next particle.
+#[inline(always)]
+fn apply_in_registers<const L: usize>(
+    columns: &[[f32; L]],
+    terms: Terms<'_>,
+    chunk: &mut impl ChunkMasks,
+    bases: &mut [f32],
+) {
+    let rows = terms.rows;
+    let mut acc = [0.0f32; L];
+    let mut cur = 0usize;
+    let add = |bases: &mut [f32], k: usize, acc: &mut [f32; L]| {
+        for (c, a) in bases[k * rows..(k + 1) * rows].iter_mut().zip(&*acc) {
+            *c += a;
         }
-    }
+        *acc = [0.0; L];
+    };
+    chunk.transition(
+        #[inline(always)]
+        |k, pos, on| {
+            if k != cur {
+                add(bases, cur, &mut acc);
+                cur = k;
+            }
+            let Some((j, f)) = flip_term(terms, pos, on) else {
+                return;
+            };
+            for (a, &w) in acc.iter_mut().zip(&columns[j]) {
+                *a += f * w;
+            }
+        },
+    );
+    add(bases, cur, &mut acc);
 }
 
 /// Add to a base column the effect of mask bit `pos` having just flipped to `on`:

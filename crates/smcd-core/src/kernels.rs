@@ -510,6 +510,117 @@ pub(crate) fn accumulate_word(acc: &mut [f64; 64], word: u64, w: f64) {
     }
 }
 
+/// `acc[64 i + b] += w_s` for every set `s < count` (`(words_s, w_s) = set(s)`) of nonzero
+/// weight and every set bit `b` of `words_s[first + i]`, `i < acc.len() / 64`: the MMSE
+/// accumulation over many masks. Every lane adds its weights in increasing `s`, so the
+/// sums are bit-identical however they are computed: on AVX-512, two words' 128 lanes
+/// stay in registers across all sets, one masked add per 8 bits; elsewhere word by word
+/// through [`accumulate_word`].
+#[inline]
+pub(crate) fn accumulate_masks<'a>(
+    acc: &mut [f64],
+    first: usize,
+    count: usize,
+    set: impl Fn(usize) -> (&'a [u64], f64),
+) {
+    #[cfg(target_arch = "x86_64")]
+    if is_x86_feature_detected!("avx512f") {
+        // SAFETY: the CPU has AVX-512F.
+        unsafe { accumulate_masks_avx512(acc, first, count, set) };
+        return;
+    }
+    with_simd(
+        #[inline(always)]
+        || {
+            for s in 0..count {
+                let (words, w) = set(s);
+                if w == 0.0 {
+                    continue;
+                }
+                for (a, &word) in acc.chunks_exact_mut(64).zip(&words[first..]) {
+                    if word != 0 {
+                        let a: &mut [f64; 64] = a.try_into().expect("64 accumulators per word");
+                        accumulate_word(a, word, w);
+                    }
+                }
+            }
+        },
+    );
+}
+
+/// [`accumulate_masks`] on AVX-512F, two words (16 registers of 8 lanes) at a time.
+///
+/// # Safety
+/// The CPU must have AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn accumulate_masks_avx512<'a>(
+    acc: &mut [f64],
+    first: usize,
+    count: usize,
+    set: impl Fn(usize) -> (&'a [u64], f64),
+) {
+    let words = acc.len() / 64;
+    let mut i = 0;
+    while i + 2 <= words {
+        // SAFETY: words `i, i + 1` are within `acc` (128 lanes from `64 i`).
+        unsafe {
+            accumulate_words_avx512::<2>(&mut acc[64 * i..64 * (i + 2)], first + i, count, &set)
+        };
+        i += 2;
+    }
+    if i < words {
+        // SAFETY: as above, one word.
+        unsafe {
+            accumulate_words_avx512::<1>(&mut acc[64 * i..64 * (i + 1)], first + i, count, &set)
+        };
+    }
+}
+
+/// `W` words of [`accumulate_masks`] from mask word `word0` on, their `64 W` lanes in
+/// registers over every set.
+///
+/// # Safety
+/// The CPU must have AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn accumulate_words_avx512<'a, const W: usize>(
+    acc: &mut [f64],
+    word0: usize,
+    count: usize,
+    set: &impl Fn(usize) -> (&'a [u64], f64),
+) {
+    use std::arch::x86_64::*;
+    assert_eq!(acc.len(), 64 * W);
+    let mut r = [[_mm512_setzero_pd(); 8]; W];
+    for (w, regs) in r.iter_mut().enumerate() {
+        for (q, v) in regs.iter_mut().enumerate() {
+            // SAFETY: 8 lanes from `64 w + 8 q`, within `acc` (asserted).
+            *v = unsafe { _mm512_loadu_pd(acc.as_ptr().add(64 * w + 8 * q)) };
+        }
+    }
+    for s in 0..count {
+        let (words, weight) = set(s);
+        if weight == 0.0 {
+            continue;
+        }
+        let wv = _mm512_set1_pd(weight);
+        for (w, regs) in r.iter_mut().enumerate() {
+            let word = words[word0 + w];
+            for (q, v) in regs.iter_mut().enumerate() {
+                *v = _mm512_mask_add_pd(*v, (word >> (8 * q)) as u8, *v, wv);
+            }
+        }
+    }
+    for (w, regs) in r.iter().enumerate() {
+        for (q, v) in regs.iter().enumerate() {
+            // SAFETY: as the loads.
+            unsafe { _mm512_storeu_pd(acc.as_mut_ptr().add(64 * w + 8 * q), *v) };
+        }
+    }
+}
+
 /// Grow `v` to at least `n` elements (a no-op once it has them).
 pub(crate) fn grow<T: Default + Clone>(v: &mut Vec<T>, n: usize) {
     if v.len() < n {
@@ -526,6 +637,46 @@ pub(crate) fn with_simd<R>(f: impl FnOnce() -> R) -> R {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The MMSE accumulation (AVX-512 registers where the CPU has them) against adding
+    /// each set's weight bit by bit in set order: the same bits, for odd and even word
+    /// counts, from the first word and from the second, with sets of weight zero.
+    #[test]
+    fn accumulate_masks_matches_bit_by_bit_sums() {
+        let mut rng = crate::rng::Rng::stream(9, crate::rng::Domain::User, 0, 0);
+        for words in [1, 2, 3, 16, 17] {
+            for first in [0, 1] {
+                let n = 37;
+                let sets: Vec<Vec<u64>> = (0..n)
+                    .map(|_| (0..words + first).map(|_| rng.next_u64()).collect())
+                    .collect();
+                let weights: Vec<f64> = (0..n)
+                    .map(|s| {
+                        if s % 5 == 0 {
+                            0.0
+                        } else {
+                            rng.uniform() / n as f64
+                        }
+                    })
+                    .collect();
+                let mut got = vec![0.25f64; 64 * words];
+                let mut want = got.clone();
+                accumulate_masks(&mut got, first, n, |s| (&sets[s][..], weights[s]));
+                for (set, &w) in sets.iter().zip(&weights) {
+                    if w == 0.0 {
+                        continue;
+                    }
+                    for (j, a) in want.iter_mut().enumerate() {
+                        if (set[first + j / 64] >> (j % 64)) & 1 == 1 {
+                            *a += w;
+                        }
+                    }
+                }
+                let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&got), bits(&want), "{words} words from word {first}");
+            }
+        }
+    }
 
     #[test]
     fn unpack_matches_bit_tests() {

@@ -2,7 +2,7 @@
 //! `Σ_n w_n ŷ_n`, the ESS and the log evidence.
 
 use crate::engine::CHUNK;
-use crate::kernels::{accumulate_word, with_simd};
+use crate::kernels::accumulate_masks;
 use crate::team::{Threads, chunks_mut, for_each_chunk_mut};
 
 use super::particles::{Families, MaskSet};
@@ -88,18 +88,6 @@ fn for_each_mean_block(
     });
 }
 
-/// `acc[64 (w - first) + b] += weight` for every set bit `b` of word `w` of a mask, over
-/// the words `first .. first + acc.len() / 64`.
-#[inline(always)]
-fn accumulate_words(acc: &mut [f64], words: &[u64], first: usize, weight: f64) {
-    for (a, &word) in acc.chunks_exact_mut(64).zip(&words[first..]) {
-        if word != 0 {
-            let a: &mut [f64; 64] = a.try_into().expect("64 accumulators per word");
-            accumulate_word(a, word, weight);
-        }
-    }
-}
-
 /// `out[j] = Σ_n w_n m_n[j]`, summed over particles in order for every `j`.
 pub(super) fn weighted_mask_mean(
     threads: Threads<'_>,
@@ -110,25 +98,20 @@ pub(super) fn weighted_mask_mean(
 ) {
     let wp = masks.words_per();
     let block = |first: usize, acc: &mut [f64]| {
-        with_simd(
-            #[inline(always)]
-            || {
-                for (n, &wn) in weights.iter().enumerate() {
-                    if wn != 0.0 {
-                        accumulate_words(acc, masks.particle(n), first, wn);
-                    }
-                }
-            },
-        );
+        accumulate_masks(acc, first, weights.len(), |n| {
+            (masks.particle(n), weights[n])
+        });
     };
     for_each_mean_block(threads, out, d, weights.len() * wp, block);
 }
 
 /// The same mean when particles share ancestors: each family's summed weight times the
 /// family's mask, then each particle's flipped bits corrected by ± its weight, from the
-/// flip log (or, for a chunk whose log overflowed, by comparing its masks). Three items,
-/// each into its own accumulator of `acc` (`3 × 64 · words`): the families, and the flips
-/// of the first and second half of the chunks; the three are then summed in that order.
+/// flip log (or, for a chunk whose log overflowed, by comparing its masks). Four items,
+/// each into its own accumulator of `acc` (`4 × 64 · words`): the families over the first
+/// and over the second half of the mask words, and the flips of the first and second half
+/// of the chunks; per unit, its families' sum and the two flip sums are then added in that
+/// order (so the split changes no result).
 #[allow(clippy::too_many_arguments)]
 pub(super) fn family_mask_mean(
     threads: Threads<'_>,
@@ -145,24 +128,23 @@ pub(super) fn family_mask_mean(
     let bits = wp * 64;
     let chunks = flips.counts.len();
     let half = chunks.div_ceil(2);
-    let parts = chunks_mut(&mut acc[..3 * bits], bits);
+    // The families' words split at `split`: items 0 and 1.
+    let split = wp.div_ceil(2);
+    let parts = chunks_mut(&mut acc[..4 * bits], bits);
     for_each_chunk_mut(threads, parts, |item, acc| {
         acc.fill(0.0);
-        if item == 0 {
-            with_simd(
-                #[inline(always)]
-                || {
-                    for (s, &r) in families.representatives.iter().enumerate() {
-                        let wn = families.weights[s];
-                        if wn != 0.0 {
-                            accumulate_words(acc, before.particle(r as usize), 0, wn);
-                        }
-                    }
-                },
+        if item < 2 {
+            let words = if item == 0 { 0..split } else { split..wp };
+            let reps = &families.representatives;
+            accumulate_masks(
+                &mut acc[64 * words.start..64 * words.end],
+                words.start,
+                reps.len(),
+                |s| (before.particle(reps[s] as usize), families.weights[s]),
             );
             return;
         }
-        let range = if item == 1 { 0..half } else { half..chunks };
+        let range = if item == 2 { 0..half } else { half..chunks };
         for c in range {
             let first = c * CHUNK;
             if let Some(entries) = flips.chunk(c) {
@@ -189,9 +171,15 @@ pub(super) fn family_mask_mean(
             }
         }
     });
-    let (family_acc, rest) = acc.split_at(bits);
+    let (family_lo, rest) = acc.split_at(bits);
+    let (family_hi, rest) = rest.split_at(bits);
     let (first_half, second_half) = rest.split_at(bits);
     for (j, o) in out[..d].iter_mut().enumerate() {
-        *o = ((family_acc[j] + first_half[j] + second_half[j]) as f32).clamp(0.0, 1.0);
+        let family = if j < 64 * split {
+            family_lo[j]
+        } else {
+            family_hi[j]
+        };
+        *o = ((family + first_half[j] + second_half[j]) as f32).clamp(0.0, 1.0);
     }
 }

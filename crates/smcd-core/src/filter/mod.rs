@@ -81,7 +81,7 @@ struct StepBuffers {
     flips: FlipLog,
     /// Per chunk, its largest log-likelihood and new log-weight.
     largest: Vec<Largest>,
-    /// The three accumulators of [`family_mask_mean`].
+    /// The four accumulators of [`family_mask_mean`].
     mean_acc: Vec<f64>,
 }
 
@@ -139,7 +139,7 @@ impl SmcdFilter {
                 ancestors: vec![0; n],
                 flips: FlipLog::new(chunks, d, config.flip_prob),
                 largest: vec![Largest::NONE; chunks],
-                mean_acc: vec![0.0; 3 * words_per * 64],
+                mean_acc: vec![0.0; 4 * words_per * 64],
             },
             engine: Engine::new(&model, n, config.precision),
             predict: PredictBuffers {

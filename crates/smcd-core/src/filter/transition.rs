@@ -63,7 +63,7 @@ pub(super) fn flip_chunk(
     }
     let key = Rng::stream_key(seed, Domain::Transition, step, chunk);
     let total = count * d;
-    let mut gaps = [0.0f64; GAP_BATCH];
+    let mut gaps = [0u64; GAP_BATCH];
     // Batches sized to the expected flips (results do not depend on the size: gap `i`
     // is a function of `i`), so a chunk with few flips computes few gaps.
     let expected = total as f64 * q;
@@ -81,9 +81,13 @@ pub(super) fn flip_chunk(
                 let v = splitmix64(key.wrapping_add((drawn + i as u64).wrapping_mul(GOLDEN)));
                 // U = 2 - [1, 2) is uniform on (0, 1] in steps of 2^-52.
                 let u = 2.0 - f64::from_bits((v >> 12) | 0x3FF0_0000_0000_0000);
-                // ln U / ln(1 - q) ≥ 0; truncation is the floor (and saturates for
-                // huge gaps).
-                *gap = ln_unit(u) * inv_log;
+                // ln U / ln(1 - q) ≥ 0; truncation is the floor, huge gaps capped at
+                // 2^62 (past any chunk's bits).
+                let g = (ln_unit(u) * inv_log).min(GAP_CAP);
+                // SAFETY: `g` is finite, in [0, 2^62] (u ∈ (0, 1], so ln U ≤ 0 and
+                // 1 / ln(1 - q) < 0), so its truncation fits an i64; unchecked, the
+                // conversion is one vector instruction.
+                *gap = unsafe { g.to_int_unchecked::<i64>() } as u64;
             }
             drawn += batch as u64;
             next = 0;
@@ -121,6 +125,9 @@ pub(super) struct ChunkFlips {
     pub(super) step: u64,
     pub(super) chunk: u64,
 }
+
+/// The largest gap drawn (2^62): past any chunk's bits, exact in f64 and in i64.
+const GAP_CAP: f64 = 4_611_686_018_427_387_904.0;
 
 /// The SplitMix64 increment (the golden ratio in 64 bits).
 const GOLDEN: u64 = 0x9E37_79B9_7F4A_7C15;

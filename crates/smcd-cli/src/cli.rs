@@ -299,7 +299,9 @@ pub struct BenchArgs {
     /// Timed steps (after 3 warm-up steps); the median is reported.
     #[arg(long, default_value_t = 30)]
     pub steps: usize,
-    /// Worker threads (default: every core).
+    /// Worker threads (default: every core). With one or two, the steps are driven from
+    /// the calling thread, one pool worker helping, as a Python caller or a control loop
+    /// is served; with more, from inside a pool of that many.
     #[arg(long)]
     pub threads: Option<usize>,
     /// Seed for weights, data and the filter.

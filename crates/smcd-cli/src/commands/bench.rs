@@ -420,10 +420,23 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     let shape: Vec<usize> = std::iter::once(workload.model.n_in())
         .chain(workload.model.layers().iter().map(|l| l.n_out()))
         .collect();
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()?;
-    let t = pool.install(|| measure(args, workload, threads))?;
+    // Up to two threads, the steps are driven from this thread with one worker of the
+    // global pool helping, as a Python caller or a control loop's own thread is served
+    // (`SmcdFilter::step`); with more, from inside a pool of that many, every worker
+    // joining each step.
+    let from_caller = threads <= 2
+        && rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build_global()
+            .is_ok();
+    let t = if from_caller {
+        measure(args, workload, threads)?
+    } else {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()?;
+        pool.install(|| measure(args, workload, threads))?
+    };
     let mut peers = serde_json::Map::new();
     for imp in &args.peers {
         let ms = run_peer(args, imp, threads)?;

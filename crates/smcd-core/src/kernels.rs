@@ -512,10 +512,12 @@ pub(crate) fn accumulate_word(acc: &mut [f64; 64], word: u64, w: f64) {
 
 /// `acc[64 i + b] += w_s` for every set `s < count` (`(words_s, w_s) = set(s)`) of nonzero
 /// weight and every set bit `b` of `words_s[first + i]`, `i < acc.len() / 64`: the MMSE
-/// accumulation over many masks. Every lane adds its weights in increasing `s`, so the
-/// sums are bit-identical however they are computed: on AVX-512, two words' 128 lanes
-/// stay in registers across all sets, one masked add per 8 bits; elsewhere word by word
-/// through [`accumulate_word`].
+/// accumulation over many masks, in a fixed order whatever the threads. On AVX-512, two
+/// words' 128 lanes stay in registers across all sets: blocks of [`F32_BLOCK`] sets are
+/// summed in f32 (one masked add per 16 bits), each block's sums then added to f64 lanes
+/// (within about 1e-7 of the f64 sum: the weights rounded to f32, 16 terms per partial
+/// sum); elsewhere every weight is added in f64, word by word, through
+/// [`accumulate_word`].
 #[inline]
 pub(crate) fn accumulate_masks<'a>(
     acc: &mut [f64],
@@ -529,6 +531,17 @@ pub(crate) fn accumulate_masks<'a>(
         unsafe { accumulate_masks_avx512(acc, first, count, set) };
         return;
     }
+    accumulate_masks_f64(acc, first, count, set);
+}
+
+/// [`accumulate_masks`] with every weight added in f64.
+#[inline]
+fn accumulate_masks_f64<'a>(
+    acc: &mut [f64],
+    first: usize,
+    count: usize,
+    set: impl Fn(usize) -> (&'a [u64], f64),
+) {
     with_simd(
         #[inline(always)]
         || {
@@ -548,7 +561,11 @@ pub(crate) fn accumulate_masks<'a>(
     );
 }
 
-/// [`accumulate_masks`] on AVX-512F, two words (16 registers of 8 lanes) at a time.
+/// Sets per f32 partial sum of [`accumulate_masks`] on AVX-512.
+#[cfg(target_arch = "x86_64")]
+const F32_BLOCK: usize = 16;
+
+/// [`accumulate_masks`] on AVX-512F, two words at a time.
 ///
 /// # Safety
 /// The CPU must have AVX-512F.
@@ -563,7 +580,7 @@ unsafe fn accumulate_masks_avx512<'a>(
     let words = acc.len() / 64;
     let mut i = 0;
     while i + 2 <= words {
-        // SAFETY: words `i, i + 1` are within `acc` (128 lanes from `64 i`).
+        // SAFETY: the CPU has AVX-512F.
         unsafe {
             accumulate_words_avx512::<2>(&mut acc[64 * i..64 * (i + 2)], first + i, count, &set)
         };
@@ -577,8 +594,8 @@ unsafe fn accumulate_masks_avx512<'a>(
     }
 }
 
-/// `W` words of [`accumulate_masks`] from mask word `word0` on, their `64 W` lanes in
-/// registers over every set.
+/// `W` words of [`accumulate_masks`] from mask word `word0` on: their `64 W` lanes in f64
+/// registers over every set, and in f32 registers over each block of sets.
 ///
 /// # Safety
 /// The CPU must have AVX-512F.
@@ -600,18 +617,36 @@ unsafe fn accumulate_words_avx512<'a, const W: usize>(
             *v = unsafe { _mm512_loadu_pd(acc.as_ptr().add(64 * w + 8 * q)) };
         }
     }
-    for s in 0..count {
-        let (words, weight) = set(s);
-        if weight == 0.0 {
-            continue;
-        }
-        let wv = _mm512_set1_pd(weight);
-        for (w, regs) in r.iter_mut().enumerate() {
-            let word = words[word0 + w];
-            for (q, v) in regs.iter_mut().enumerate() {
-                *v = _mm512_mask_add_pd(*v, (word >> (8 * q)) as u8, *v, wv);
+    let mut start = 0;
+    while start < count {
+        let end = (start + F32_BLOCK).min(count);
+        let mut part = [[_mm512_setzero_ps(); 4]; W];
+        for s in start..end {
+            let (words, weight) = set(s);
+            if weight == 0.0 {
+                continue;
+            }
+            let wv = _mm512_set1_ps(weight as f32);
+            for (w, regs) in part.iter_mut().enumerate() {
+                let word = words[word0 + w];
+                for (p, v) in regs.iter_mut().enumerate() {
+                    *v = _mm512_mask_add_ps(*v, (word >> (16 * p)) as u16, *v, wv);
+                }
             }
         }
+        // Lanes `16 p .. 16 p + 16` of a word: f64 registers `2 p` and `2 p + 1`.
+        for (regs, parts) in r.iter_mut().zip(&part) {
+            for (p, &v) in parts.iter().enumerate() {
+                let lo = _mm512_cvtps_pd(_mm512_castps512_ps256(v));
+                let hi = _mm512_cvtps_pd(_mm256_castpd_ps(_mm512_extractf64x4_pd(
+                    _mm512_castps_pd(v),
+                    1,
+                )));
+                regs[2 * p] = _mm512_add_pd(regs[2 * p], lo);
+                regs[2 * p + 1] = _mm512_add_pd(regs[2 * p + 1], hi);
+            }
+        }
+        start = end;
     }
     for (w, regs) in r.iter().enumerate() {
         for (q, v) in regs.iter().enumerate() {
@@ -639,14 +674,15 @@ mod tests {
     use super::*;
 
     /// The MMSE accumulation (AVX-512 registers where the CPU has them) against adding
-    /// each set's weight bit by bit in set order: the same bits, for odd and even word
-    /// counts, from the first word and from the second, with sets of weight zero.
+    /// each set's weight bit by bit in set order, for odd and even word counts, from the
+    /// first word and from the second, with sets of weight zero and more sets than one
+    /// f32 block: the f64 path gives the same bits, the AVX-512 one agrees within 1e-7.
     #[test]
     fn accumulate_masks_matches_bit_by_bit_sums() {
         let mut rng = crate::rng::Rng::stream(9, crate::rng::Domain::User, 0, 0);
         for words in [1, 2, 3, 16, 17] {
             for first in [0, 1] {
-                let n = 37;
+                let n = 53;
                 let sets: Vec<Vec<u64>> = (0..n)
                     .map(|_| (0..words + first).map(|_| rng.next_u64()).collect())
                     .collect();
@@ -660,8 +696,10 @@ mod tests {
                     })
                     .collect();
                 let mut got = vec![0.25f64; 64 * words];
+                let mut exact = got.clone();
                 let mut want = got.clone();
                 accumulate_masks(&mut got, first, n, |s| (&sets[s][..], weights[s]));
+                accumulate_masks_f64(&mut exact, first, n, |s| (&sets[s][..], weights[s]));
                 for (set, &w) in sets.iter().zip(&weights) {
                     if w == 0.0 {
                         continue;
@@ -673,7 +711,13 @@ mod tests {
                     }
                 }
                 let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-                assert_eq!(bits(&got), bits(&want), "{words} words from word {first}");
+                assert_eq!(bits(&exact), bits(&want), "{words} words from word {first}");
+                for (j, (g, w)) in got.iter().zip(&want).enumerate() {
+                    assert!(
+                        (g - w).abs() <= 1e-7,
+                        "{words} words from {first}, lane {j}: {g} vs {w}"
+                    );
+                }
             }
         }
     }

@@ -372,11 +372,19 @@ impl Engine {
         let rows = self.base_rows;
         let mut bases = std::mem::take(&mut self.family_bases);
         let engine = &*self;
+        // A masked sum is one set at a time, so its items can be smaller than a chunk
+        // (and balance better over the threads) without changing a value; the products'
+        // batches stay whole chunks.
+        let per = if self.base_path == BasePath::MaskedSums {
+            CHUNK / 4
+        } else {
+            CHUNK
+        };
         for_each_chunk_mut(
             threads,
-            chunks_mut(&mut bases[..families.count * rows], CHUNK * rows),
+            chunks_mut(&mut bases[..families.count * rows], per * rows),
             |c, dst| {
-                let first = c * CHUNK;
+                let first = c * per;
                 let count = dst.len() / rows;
                 let mut s = lock_slot(&engine.scratch);
                 s.ensure(model, count);

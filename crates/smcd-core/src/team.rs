@@ -482,6 +482,12 @@ pub(crate) fn with_external_team<R>(driver: impl FnOnce(&Team) -> R) -> R {
                 spins = 0;
                 continue;
             }
+            // Between teams, the server also runs the pool's other jobs (the parallel parts
+            // of a Jacobian or prediction the caller asks for after a step), which would
+            // otherwise find one of the pool's workers busy spinning here.
+            if spins.is_multiple_of(64) && rayon::yield_now() == Some(rayon::Yield::Executed) {
+                continue;
+            }
             if idle_since.elapsed() > SERVER_IDLE {
                 SERVER.store(false, Ordering::SeqCst);
                 // A caller that published after the check above and found the server

@@ -68,7 +68,7 @@ const MEAN_BLOCK_WORDS: usize = 8;
 /// Run `block(first word, accumulator, outputs)` over blocks of `MEAN_BLOCK_WORDS` mask
 /// words, in parallel when the work is large enough. `block` adds into the zeroed
 /// accumulator (64 per word) in a fixed order, independent of the split; the accumulator
-/// is then written out as f32.
+/// is then written out as f32, within [0, 1].
 fn for_each_mean_block(
     threads: Threads<'_>,
     out: &mut [f32],
@@ -82,8 +82,10 @@ fn for_each_mean_block(
         let mut acc = [0.0f64; 64 * MEAN_BLOCK_WORDS];
         let acc = &mut acc[..out.len().div_ceil(64) * 64];
         block(b * MEAN_BLOCK_WORDS, acc);
+        // A mean of bits under weights that sum to 1, kept in [0, 1] against the sums'
+        // rounding (on AVX-512 the weights are summed in f32 blocks).
         for (o, &a) in out.iter_mut().zip(acc.iter()) {
-            *o = a as f32;
+            *o = (a as f32).clamp(0.0, 1.0);
         }
     });
 }

@@ -158,6 +158,22 @@ impl<const K: usize> pulp::WithSimd for RowsDot<'_, K> {
             x,
             out,
         } = self;
+        if rows > 0 && S::as_simd_f32s(&w[..cols]).0.is_empty() {
+            // Rows shorter than a vector (a two-input network's first layer): the scalar
+            // tail below, without a vector reduction of zeros per row and vector (the
+            // same values: that reduction adds +0.0).
+            for o in 0..rows {
+                let wr = &w[o * cols..(o + 1) * cols];
+                for c in 0..K {
+                    let mut tail = 0.0f32;
+                    for (a, b) in wr.iter().zip(&x[c * cols..(c + 1) * cols]) {
+                        tail = a.mul_add(*b, tail);
+                    }
+                    out[c * rows + o] = 0.0 + tail;
+                }
+            }
+            return;
+        }
         let xs: [(&[S::f32s], &[f32]); K] =
             std::array::from_fn(|c| S::as_simd_f32s(&x[c * cols..(c + 1) * cols]));
         let zero = simd.splat_f32s(0.0);
@@ -746,7 +762,7 @@ mod tests {
 
     #[test]
     fn rows_dot_matches_naive() {
-        for (rows, cols) in [(3, 5), (17, 33), (8, 64), (2, 100)] {
+        for (rows, cols) in [(3, 5), (40, 2), (17, 33), (8, 64), (2, 100)] {
             let w: Vec<f32> = (0..rows * cols)
                 .map(|i| ((i * 37 % 19) as f32 - 9.0) / 7.0)
                 .collect();

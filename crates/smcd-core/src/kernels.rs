@@ -304,14 +304,7 @@ pub(crate) fn panel_dot_par(
         live_x,
         blocks: scratch,
     } = scratch;
-    live.clear();
-    live_x.clear();
-    for j in 0..cols {
-        if (0..k).any(|c| x[c * cols + j] != 0.0) {
-            live.push(j as u32);
-            live_x.extend((0..k).map(|c| x[c * cols + j]));
-        }
-    }
+    live_columns(x, cols, k, live, live_x);
     let panels = rows.div_ceil(PANEL);
     let (live, live_x) = (&live[..], &live_x[..]);
     // Panels `p0 .. p0 + n` into `dst` (`K × n·PANEL`, column `c` at `c·n·PANEL`).
@@ -341,6 +334,58 @@ pub(crate) fn panel_dot_par(
             out[c * rows + r0..c * rows + r0 + n].copy_from_slice(&blk[c * len..c * len + n]);
         }
     }
+}
+
+/// The columns `j` where any of the `k` vectors of `x` (`k × cols`) is nonzero, in
+/// increasing order, into `live`, and their `k` values each into `live_x`. On AVX-512, 16
+/// columns per compare (a ReLU input is about half zeros, and with block sums nearly all).
+fn live_columns(x: &[f32], cols: usize, k: usize, live: &mut Vec<u32>, live_x: &mut Vec<f32>) {
+    live.clear();
+    live_x.clear();
+    let mut push = |j: usize| {
+        live.push(j as u32);
+        live_x.extend((0..k).map(|c| x[c * cols + j]));
+    };
+    #[cfg(target_arch = "x86_64")]
+    if is_x86_feature_detected!("avx512f") {
+        let mut j0 = 0;
+        while j0 < cols {
+            let n = (cols - j0).min(16);
+            // SAFETY: the CPU has AVX-512F; each vector reads `n` values within `x`.
+            let mut bits = unsafe { nonzero_lanes(x, cols, k, j0, n) };
+            while bits != 0 {
+                push(j0 + bits.trailing_zeros() as usize);
+                bits &= bits - 1;
+            }
+            j0 += 16;
+        }
+        return;
+    }
+    for j in 0..cols {
+        if (0..k).any(|c| x[c * cols + j] != 0.0) {
+            push(j);
+        }
+    }
+}
+
+/// Bit `t` set when any of the `k` vectors of `x` is nonzero (or NaN, as `!= 0.0` says) at
+/// column `j0 + t`, `t < n ≤ 16`.
+///
+/// # Safety
+/// The CPU must have AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn nonzero_lanes(x: &[f32], cols: usize, k: usize, j0: usize, n: usize) -> u32 {
+    use std::arch::x86_64::*;
+    assert!(n <= 16 && j0 + n <= cols && x.len() >= k * cols);
+    let lanes: __mmask16 = if n == 16 { 0xFFFF } else { (1u16 << n) - 1 };
+    let mut bits: __mmask16 = 0;
+    for c in 0..k {
+        // SAFETY: `n` values from `c · cols + j0`, within `x` (asserted).
+        let v = unsafe { _mm512_maskz_loadu_ps(lanes, x.as_ptr().add(c * cols + j0)) };
+        bits |= _mm512_mask_cmp_ps_mask::<_CMP_NEQ_UQ>(lanes, v, _mm512_setzero_ps());
+    }
+    u32::from(bits)
 }
 
 /// Reused buffers of [`panel_dot_par`]: the live columns, their values, and the outputs of
@@ -806,6 +851,43 @@ mod tests {
             .unwrap();
         pool.install(|| rows_dot_par(&w, rows, cols, &x, 3, &mut b, &mut Vec::new()));
         assert_eq!(a, b);
+    }
+
+    /// The live columns against their definition: a column is live when any vector is
+    /// nonzero there (NaN included, -0.0 not), whichever vector that is, over widths with
+    /// and without a partial last block of 16.
+    #[test]
+    fn live_columns_match_their_definition() {
+        for cols in [1, 15, 16, 17, 100] {
+            for k in 1..=4 {
+                let x: Vec<f32> = (0..k * cols)
+                    .map(|i| {
+                        let (c, j) = (i / cols, i % cols);
+                        match (j * 7 + c * 3) % 11 {
+                            0 => 1.5,
+                            1 => f32::NAN,
+                            2 => -0.0,
+                            3 if c == k - 1 => -2.0,
+                            _ => 0.0,
+                        }
+                    })
+                    .collect();
+                let (mut live, mut live_x) = (Vec::new(), Vec::new());
+                live_columns(&x, cols, k, &mut live, &mut live_x);
+                let want: Vec<u32> = (0..cols)
+                    .filter(|&j| (0..k).any(|c| x[c * cols + j] != 0.0))
+                    .map(|j| j as u32)
+                    .collect();
+                assert_eq!(live, want, "{cols} columns, {k} vectors");
+                let x = &x;
+                let want_x: Vec<u32> = want
+                    .iter()
+                    .flat_map(|&j| (0..k).map(move |c| x[c * cols + j as usize].to_bits()))
+                    .collect();
+                let got_x: Vec<u32> = live_x.iter().map(|v| v.to_bits()).collect();
+                assert_eq!(got_x, want_x);
+            }
+        }
     }
 
     /// The panel kernel against a naive f64 matrix-vector product, for every vector count,

@@ -156,7 +156,11 @@ impl Engine {
             .then(|| masked_sums::MaskedSums::new(&first, rows))
             .flatten();
         #[cfg(target_arch = "x86_64")]
-        let bf16_base = (precision == Precision::Bf16 && masked_sums.is_none())
+        let summed = masked_sums.is_some();
+        #[cfg(not(target_arch = "x86_64"))]
+        let summed = false;
+        #[cfg(target_arch = "x86_64")]
+        let bf16_base = (precision == Precision::Bf16 && !summed)
             .then(|| bf16_later::Bf16Base::new(model, k0, base_is_output));
         let mut engine = Engine {
             first,
@@ -165,7 +169,8 @@ impl Engine {
             prefix: Prefix::new(model, k0),
             fold: vec![0.0; width],
             active: Vec::with_capacity(width),
-            tables: if base_is_output {
+            // A masked sum needs no tables (nor their 4-bit room: 512 KiB for 2 × 1024).
+            tables: if base_is_output && !summed {
                 Tables::new(width, rows)
             } else {
                 Tables::none()

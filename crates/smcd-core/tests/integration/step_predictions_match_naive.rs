@@ -1,0 +1,137 @@
+//! Over many steps with resampling (so particles share ancestors and the filter evaluates
+//! each family once and corrects for flipped bits), every particle's prediction at the
+//! step input equals the naive forward of its mask, and the MMSE mask equals the weighted
+//! mean of the step's masks. Covers the shared-ancestor path, the direct path (high flip
+//! probability) and both mask layouts.
+
+use crate::common;
+
+use common::{naive_forward, normals, random_model, rel_err};
+use smcd_core::{Activation, FilterConfig, MaskSpec, SmcdFilter};
+
+fn check(widths: &[usize], spec: MaskSpec, q: f64, n: usize, seed: u64) -> usize {
+    check_at(widths, spec, q, n, seed, 0.2)
+}
+
+fn check_at(widths: &[usize], spec: MaskSpec, q: f64, n: usize, seed: u64, sigma: f64) -> usize {
+    let model = random_model(seed, widths, spec.clone(), 0.5, Activation::Relu);
+    let d = model.mask_dim();
+    let n_out = model.n_out();
+    let cfg = FilterConfig {
+        n_particles: n,
+        flip_prob: q,
+        sigma_obs: sigma.into(),
+        seed,
+        ..Default::default()
+    };
+    let mut f = SmcdFilter::new(model.clone(), cfg).unwrap();
+    let mut min_families = n;
+    for t in 0..12 {
+        min_families = min_families.min(f.n_families());
+        let x = normals(seed * 100 + t, model.n_in());
+        let z = normals(seed * 200 + t, n_out);
+        f.step(&x, &z).unwrap();
+        let x64: Vec<f64> = x.iter().map(|&v| f64::from(v)).collect();
+        let mut want = Vec::with_capacity(n * n_out);
+        let mut mmse = vec![0.0f64; d];
+        for p in 0..n {
+            let words = f.step_mask_words(p);
+            let m: Vec<f64> = (0..d)
+                .map(|i| ((words[i / 64] >> (i % 64)) & 1) as f64)
+                .collect();
+            for (a, &b) in mmse.iter_mut().zip(&m) {
+                *a += f.step_weights()[p] * b;
+            }
+            want.extend(naive_forward(&model, &x64, Some(&m)));
+        }
+        let e = rel_err(f.step_predictions(), &want);
+        assert!(
+            e <= 1e-5,
+            "{widths:?} {spec:?} q={q} step {t}: relative error {e:e}"
+        );
+        for j in 0..d {
+            let got = f64::from(f.mmse_mask()[j]);
+            assert!(
+                (got - mmse[j]).abs() <= 1e-5,
+                "step {t} mmse[{j}] {got} vs {}",
+                mmse[j]
+            );
+        }
+    }
+    min_families
+}
+
+#[test]
+fn last_layout_with_shared_ancestors() {
+    let fams = check(&[2, 200, 200, 2], MaskSpec::Last, 0.01, 600, 1);
+    assert!(fams < 600, "resampling never produced shared ancestors");
+}
+
+#[test]
+fn all_layout_with_shared_ancestors() {
+    let fams = check(&[2, 150, 150, 3], MaskSpec::All, 0.01, 500, 2);
+    assert!(fams < 500);
+}
+
+#[test]
+fn deep_network_first_layer_masked_with_shared_ancestors() {
+    check(
+        &[3, 70, 60, 50, 12],
+        MaskSpec::Layers(vec![0, 2]),
+        0.02,
+        300,
+        3,
+    );
+}
+
+#[test]
+fn high_flip_probability_takes_the_direct_path() {
+    check(&[2, 64, 64, 2], MaskSpec::All, 0.3, 300, 4);
+    check(&[2, 64, 64, 2], MaskSpec::Last, 0.3, 300, 5);
+}
+
+#[test]
+fn wide_output_layers_keep_their_tables_in_cache() {
+    // 300 distinct masks each step (q = 0.3 takes the direct path) would take the 8-bit
+    // table; with 41 outputs over 1024 units it would be 5.4 MB, so the 4-bit one
+    // (672 KB) is built instead; with 80 outputs even that exceeds 1 MiB and the output
+    // comes from dot products with the folded rows.
+    check(&[49, 1024, 41], MaskSpec::Last, 0.3, 300, 6);
+    check(&[8, 1024, 80], MaskSpec::Last, 0.3, 300, 7);
+    // Shared ancestors with wide inputs and outputs.
+    let fams = check(&[49, 256, 256, 41], MaskSpec::Last, 0.01, 400, 8);
+    assert!(fams < 400, "resampling never produced shared ancestors");
+}
+
+/// Output widths on each side of the engine's thresholds, with shared ancestors: up to
+/// four outputs take the masked sums (here over 100 units, not a whole number of mask
+/// words, and over one word) and the 4-wide corrections; six take the tables and the
+/// 8-wide corrections.
+#[test]
+fn small_output_widths_with_shared_ancestors() {
+    for (widths, seed) in [
+        (&[2, 100, 100, 4][..], 9),
+        (&[2, 64, 1][..], 10),
+        (&[3, 130, 130, 6][..], 11),
+    ] {
+        let fams = check(widths, MaskSpec::Last, 0.01, 400, seed);
+        assert!(
+            fams < 400,
+            "{widths:?}: resampling never produced shared ancestors"
+        );
+    }
+}
+
+/// The quadruped model's shape (49 inputs, three hidden layers, 41 outputs) with spread
+/// weights (a large σ keeps many ancestors alive, so families are many and small), both
+/// layouts: the wide-input prefix, the 41-output tables and the later-layer GEMMs.
+#[test]
+fn wide_network_with_spread_weights() {
+    for (spec, seed) in [(MaskSpec::Last, 4), (MaskSpec::All, 5)] {
+        let fams = check_at(&[49, 64, 64, 64, 41], spec.clone(), 0.01, 400, seed, 8.0);
+        assert!(
+            fams < 400 && fams > 40,
+            "{spec:?}: {fams} families at the fewest"
+        );
+    }
+}

@@ -1,0 +1,51 @@
+//! The integration tests of `smcd-sim`, one binary: each module was a test target of
+//! its own, and linking ~30 binaries that each carry the dependencies cost minutes and
+//! gigabytes on a clean build. Tests that install a global allocator (or need a feature)
+//! stay separate targets beside this directory.
+
+#[path = "../common/mod.rs"]
+mod common;
+
+mod ant_actuators_apply_commanded_joint_torque;
+mod ant_collection_is_thread_count_deterministic;
+mod ant_crippled_leg_ignores_its_commands;
+mod ant_dataset_round_trips_through_safetensors;
+mod ant_dynamics_can_mask_every_layer;
+mod ant_evaluation_observer_sees_every_step;
+mod ant_experiment_bad_configs_are_exact_errors;
+mod ant_experiment_episode_replays;
+mod ant_experiment_is_complete_and_thread_count_deterministic;
+mod ant_malformed_dataset_is_a_precise_error;
+mod ant_random_commands_stay_finite;
+mod ant_reward_is_forward_velocity_plus_bonus;
+mod ant_same_seed_same_trajectory;
+mod ant_settles_on_its_legs_with_zero_commands;
+mod bad_sweep_spec_is_one_line_error;
+mod control_observer_sees_the_real_run;
+mod drone_comes_to_rest_on_platform;
+mod drone_commands_move_the_expected_way;
+mod drone_dataset_round_trips_safetensors;
+mod drone_free_fall_follows_gravity;
+mod drone_generation_is_thread_count_deterministic;
+mod drone_hover_holds_altitude;
+mod drone_interpret_is_complete_and_thread_count_deterministic;
+mod drone_lookahead_is_complete_and_thread_count_deterministic;
+mod drone_malformed_dataset_is_a_precise_error;
+mod drone_phase_changes_once_for_two_phase_strategies;
+mod drone_skill_classes_split_10_80_10;
+mod drone_strategies_land_at_best_skill_fail_at_worst;
+mod drone_success_agrees_with_final_pose;
+mod experiments_are_thread_count_deterministic;
+mod gd_adapts_to_unfamiliar_arm;
+mod kinematics_match_finite_differences;
+mod knn_is_thread_count_deterministic;
+mod knn_top_k_equals_brute_force;
+mod knn_vote_equals_brute_force;
+mod link_masks_are_complete_and_thread_count_deterministic;
+mod oracle_pf_converges_on_fixed_arm;
+mod oracle_reaches_static_target;
+mod oracle_tracks_telescoping_target;
+mod protocol_bad_configs_are_exact_errors;
+mod smcd_beats_no_adaptation_lookahead;
+mod sweep_rows_match_across_threads_and_resume;
+mod vrnn_lookahead_beats_constant;

@@ -30,7 +30,7 @@
 //! T-MCL's `init_qpos`, reset noise and frame skip of 5:
 //!
 //! - In the air (no contact), one control step's response of every joint and of the torso
-//!   to each actuator agrees with MuJoCo to 0.1 % (`tests/ant_actuators_apply_commanded_joint_torque.rs`):
+//!   to each actuator agrees with MuJoCo to 0.1 % (`tests/integration/ant_actuators_apply_commanded_joint_torque.rs`):
 //!   masses, inertias, axes, signs, gear, armature and damping are MuJoCo's.
 //! - Zero commands: the robot stands on its legs, torso at 0.527–0.567 m (5th–95th
 //!   percentile, 20 episodes of 200 steps; MuJoCo 0.526–0.629 m), upright throughout.

@@ -110,11 +110,19 @@ impl PackedBf16 {
         }
     }
 
-    /// The row stride (in bf16 values) of this layer's input: its width padded to whole
-    /// panels, as the layer before writes it.
+    /// The row stride (in bf16 values) of this layer's input, as the layer before writes
+    /// it: [`input_stride`] of its width.
     pub(crate) fn input_stride(&self) -> usize {
-        panels(self.n_in) * NR
+        input_stride(self.n_in)
     }
+}
+
+/// The row stride (in bf16 values) of a layer input of `n_in` units: whole panels and one
+/// cache line more. At a power-of-two stride the 16 rows of an input tile fall in a few
+/// cache sets (a 1024-unit row is 2 KiB: 16 rows in 2 of L1's 64 sets) and evict each
+/// other; the wide/last step took a fifth longer in its AMX tile loads so.
+pub(crate) fn input_stride(n_in: usize) -> usize {
+    panels(n_in) * NR + NR
 }
 
 /// A raw pointer that a block of panels on another thread writes through; blocks write
@@ -720,7 +728,7 @@ mod tests {
         for s in &mut scale[..n_out] {
             *s = (2.0 * rng.uniform()) as f32;
         }
-        let stride = panels(n_in) * NR;
+        let stride = input_stride(n_in);
         let mut x = vec![0u16; n.div_ceil(AMX_ROWS) * AMX_ROWS * stride];
         for i in 0..n {
             for k in 0..n_in {
@@ -739,7 +747,7 @@ mod tests {
     impl Case {
         /// `Σ_k x[i, k] bf16(w[j, k])` in f64, and `Σ_k |x w|`.
         fn sums(&self, i: usize, j: usize) -> (f64, f64) {
-            let stride = panels(self.n_in) * NR;
+            let stride = input_stride(self.n_in);
             let (mut s, mut a) = (0.0, 0.0);
             for k in 0..self.n_in {
                 let t =

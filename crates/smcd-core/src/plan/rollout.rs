@@ -914,6 +914,8 @@ fn predict_network_delta_bf16(
         };
         let mut off = 0;
         let p0 = panels(first.n_out) * NR;
+        // Each layer writes its rows at the next layer's input stride.
+        let stride = |i: usize| packed.rest[i].input_stride();
         // SAFETY: `pack_bf16` checked the CPU; the buffers hold `n` rows of every width.
         unsafe {
             bf16::first_layer(
@@ -924,17 +926,18 @@ fn predict_network_delta_bf16(
                 bias0,
                 &scratch.scales[..p0],
                 src,
-                p0,
+                stride(0),
                 split,
             );
         }
         off += p0;
         let (hidden, last) = packed.rest.split_at(packed.rest.len() - 1);
-        for layer in hidden {
+        for (i, layer) in hidden.iter().enumerate() {
             let p = panels(layer.n_out) * NR;
             // SAFETY: as above.
             unsafe {
-                bf16::hidden_layer(layer, src, n, &scratch.scales[off..off + p], dst, p, split);
+                let scales = &scratch.scales[off..off + p];
+                bf16::hidden_layer(layer, src, n, scales, dst, stride(i + 1), split);
             }
             off += p;
             std::mem::swap(&mut src, &mut dst);

@@ -487,6 +487,9 @@ impl<const K: usize> pulp::WithSimd for Panels<'_, K> {
             for v0 in (0..lanes).step_by(SUB) {
                 let mut acc = [[zero; SUB]; K];
                 for (l, &j) in live.iter().enumerate() {
+                    if v0 == 0 {
+                        prefetch_column(panel, live, l + PREFETCH_AHEAD);
+                    }
                     let (w, _) =
                         S::as_simd_f32s(&panel[j as usize * PANEL..(j as usize + 1) * PANEL]);
                     let w = &w[v0..v0 + SUB];
@@ -508,6 +511,27 @@ impl<const K: usize> pulp::WithSimd for Panels<'_, K> {
             }
         }
     }
+}
+
+/// Live columns ahead of the one being read whose panel piece [`panel_dot_par`] asks the
+/// cache for: the live columns are scattered 512-byte pieces, which the hardware
+/// prefetchers do not see coming.
+const PREFETCH_AHEAD: usize = 8;
+
+/// Prefetch the panel piece of live column `live[l]` (if there is one) into L1.
+#[inline(always)]
+fn prefetch_column(panel: &[f32], live: &[u32], l: usize) {
+    #[cfg(target_arch = "x86_64")]
+    if let Some(&j) = live.get(l) {
+        use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+        let piece = &panel[j as usize * PANEL..(j as usize + 1) * PANEL];
+        for line in piece.chunks_exact(16) {
+            // SAFETY: a prefetch reads nothing architecturally; the address is in `panel`.
+            unsafe { _mm_prefetch::<_MM_HINT_T0>(line.as_ptr().cast()) };
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (panel, live, l);
 }
 
 /// `dst = lhs · rhs` as faer GEMMs over fixed blocks of `MATMUL_BLOCK` rows of `dst`,

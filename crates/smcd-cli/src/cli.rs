@@ -332,8 +332,9 @@ pub struct BenchArgs {
     #[arg(long, value_name = "PLANNER", conflicts_with_all = ["workload", "weights"])]
     pub plan: Option<String>,
     /// Arithmetic of the matrix products: `f32`, or `bf16` (AVX-512 BF16 with f32
-    /// accumulation; an error on a CPU without it). For filter steps, the products after
-    /// the first masked layer's (`FilterConfig::precision`); for `--plan`, the rollout's.
+    /// accumulation; an error on a CPU without it). For filter steps, the products from
+    /// the first masked layer's on, and a wide network's prefix (`FilterConfig::precision`);
+    /// for `--plan`, the rollout's.
     #[arg(
         long,
         default_value = "f32",

@@ -281,15 +281,25 @@ pub(crate) fn pack_panels(w: &[f32], rows: usize, cols: usize) -> Vec<f32> {
     out
 }
 
+/// A weight packed in panels: f32 ([`pack_panels`]), or bf16 ([`bf16::pack_panels`], one
+/// vector only, on AVX-512F).
+#[derive(Clone, Copy)]
+pub(crate) enum PanelWeight<'a> {
+    F32(&'a [f32]),
+    #[cfg(target_arch = "x86_64")]
+    Bf16(&'a [u16]),
+}
+
 /// `out[c][o] = Σ_j w[o][j] · x[c][j]` for a [`pack_panels`] weight and `K ≤ 4` vectors in
 /// `x` (`K × cols`, gathered into `live`: the columns where some vector is non-zero, and
 /// their values); `out` is `K × rows`. Only live columns of the weight are read, so after
 /// a ReLU (about half the inputs exactly zero) half the weight stays untouched. Each
 /// output sums its terms in increasing `j`, whatever the split of the panels over threads
-/// (fixed groups of `PANEL_GROUP` panels, in parallel when the matrix is large).
+/// (fixed groups of `PANEL_GROUP` panels, in parallel when the matrix is large). A bf16
+/// weight takes one vector (`k = 1`) and sums its f32 values in the same order.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn panel_dot_par(
-    packed: &[f32],
+    weight: PanelWeight<'_>,
     rows: usize,
     cols: usize,
     x: &[f32],
@@ -308,11 +318,24 @@ pub(crate) fn panel_dot_par(
     let panels = rows.div_ceil(PANEL);
     let (live, live_x) = (&live[..], &live_x[..]);
     // Panels `p0 .. p0 + n` into `dst` (`K × n·PANEL`, column `c` at `c·n·PANEL`).
-    let group = |p0: usize, n: usize, dst: &mut [f32]| match k {
-        1 => panels_k::<1>(packed, cols, live, live_x, p0, n, dst),
-        2 => panels_k::<2>(packed, cols, live, live_x, p0, n, dst),
-        3 => panels_k::<3>(packed, cols, live, live_x, p0, n, dst),
-        4 => panels_k::<4>(packed, cols, live, live_x, p0, n, dst),
+    #[cfg(target_arch = "x86_64")]
+    if let PanelWeight::Bf16(_) = weight {
+        assert!(k == 1, "a bf16 panel product takes one vector");
+        assert!(
+            is_x86_feature_detected!("avx512f"),
+            "bf16 panels need AVX-512F"
+        );
+    }
+    let group = |p0: usize, n: usize, dst: &mut [f32]| match (weight, k) {
+        (PanelWeight::F32(packed), 1) => panels_k::<1>(packed, cols, live, live_x, p0, n, dst),
+        (PanelWeight::F32(packed), 2) => panels_k::<2>(packed, cols, live, live_x, p0, n, dst),
+        (PanelWeight::F32(packed), 3) => panels_k::<3>(packed, cols, live, live_x, p0, n, dst),
+        (PanelWeight::F32(packed), 4) => panels_k::<4>(packed, cols, live, live_x, p0, n, dst),
+        // SAFETY: AVX-512F was asserted above.
+        #[cfg(target_arch = "x86_64")]
+        (PanelWeight::Bf16(packed), _) => unsafe {
+            bf16::panel_pieces(packed, cols, live, live_x, p0, n, dst)
+        },
         _ => unreachable!("panel_dot_par takes at most 4 vectors"),
     };
     let stride = PANEL_GROUP * PANEL * k;
@@ -938,7 +961,7 @@ mod tests {
             let mut a = vec![0.0; k * rows];
             let mut scratch = PanelScratch::with_capacity(rows, cols, k);
             panel_dot_par(
-                &packed,
+                PanelWeight::F32(&packed),
                 rows,
                 cols,
                 &x,
@@ -967,7 +990,7 @@ mod tests {
             pool.install(|| {
                 crate::team::with_team(|team| {
                     panel_dot_par(
-                        &packed,
+                        PanelWeight::F32(&packed),
                         rows,
                         cols,
                         &x,
@@ -979,6 +1002,66 @@ mod tests {
                 })
             });
             assert_eq!(a, b, "k {k}");
+        }
+    }
+
+    /// The bf16 panel kernel against a naive f64 product of the rounded weights, with
+    /// rows that are not a multiple of the panel, skipped columns, every column live, none
+    /// live, and on a team of 2 threads bit-identical to no team.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn bf16_panel_dot_matches_naive_rounded_weights_and_any_team() {
+        if !is_x86_feature_detected!("avx512f") {
+            eprintln!("skipped: this CPU has no AVX-512F");
+            return;
+        }
+        let round = |v: f32| f32::from_bits(u32::from(bf16::to_bf16(v)) << 16);
+        for (rows, cols) in [(300, 1000), (128, 64), (41, 7)] {
+            let w: Vec<f32> = (0..rows * cols)
+                .map(|i| ((i * 37 % 101) as f32 - 50.0) / 70.0 + (i % 7) as f32 * 1e-3)
+                .collect();
+            let packed = bf16::pack_panels(&w, rows, cols);
+            for dead in [3, 1, 0] {
+                // `dead` 3: column j zero when j % 3 == 0; 1: every column zero; 0: none.
+                let x: Vec<f32> = (0..cols)
+                    .map(|j| match dead {
+                        1 => 0.0,
+                        3 if j % 3 == 0 => 0.0,
+                        _ => ((j * 13 % 29) as f32 - 14.0) / 9.0,
+                    })
+                    .collect();
+                let mut a = vec![f32::NAN; rows];
+                let mut scratch = PanelScratch::with_capacity(rows, cols, 1);
+                let weight = PanelWeight::Bf16(&packed);
+                let mut run = |out: &mut [f32], threads: Threads<'_>| {
+                    panel_dot_par(weight, rows, cols, &x, 1, out, &mut scratch, threads)
+                };
+                run(&mut a, Threads::Seq);
+                for o in 0..rows {
+                    let (want, size): (f64, f64) = (0..cols)
+                        .map(|j| f64::from(round(w[o * cols + j])) * f64::from(x[j]))
+                        .fold((0.0, 0.0), |(s, a), t| (s + t, a + t.abs()));
+                    let got = f64::from(a[o]);
+                    assert!(
+                        (got - want).abs() <= 1e-5 * (1.0 + size),
+                        "{rows}x{cols} dead {dead} o {o}: {got} vs {want}"
+                    );
+                    // And the rounding is there: not the f32 weights' product.
+                    if dead == 0 && o == 0 && rows == 300 {
+                        let f32_sum: f64 =
+                            (0..cols).map(|j| f64::from(w[j]) * f64::from(x[j])).sum();
+                        assert!((got - f32_sum).abs() > 1e-6, "no trace of bf16 rounding");
+                    }
+                }
+                let pool = rayon::ThreadPoolBuilder::new()
+                    .num_threads(2)
+                    .build()
+                    .unwrap();
+                let mut b = vec![0.0; rows];
+                pool.install(|| crate::team::with_team(|team| run(&mut b, Threads::Team(team))));
+                let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&a), bits(&b), "{rows}x{cols} dead {dead}");
+            }
         }
     }
 

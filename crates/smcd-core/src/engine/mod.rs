@@ -166,7 +166,8 @@ impl Engine {
             first,
             base_rows: rows,
             base_is_output,
-            prefix: Prefix::new(model, k0),
+            // Not where the output is a masked sum: that stays exact f32 in either precision.
+            prefix: Prefix::new(model, k0, precision == Precision::Bf16 && !summed),
             fold: vec![0.0; width],
             active: Vec::with_capacity(width),
             // A masked sum needs no tables (nor their 4-bit room: 512 KiB for 2 × 1024).

@@ -2,7 +2,7 @@
 //! once per input, with the input tangents when the network has at most three inputs (a
 //! Jacobian at the same input then starts from them).
 
-use crate::kernels::{PanelScratch, pack_panels, panel_dot_par, rows_dot_par};
+use crate::kernels::{PanelScratch, PanelWeight, pack_panels, panel_dot_par, rows_dot_par};
 use crate::mlp::{Activation, MaskEntry, MaskedMlp, Workspace};
 use crate::team::Threads;
 
@@ -15,8 +15,12 @@ pub(super) struct Prefix {
     end: usize,
     /// For each layer `1 ..= end` (whose input is an activation, often half zero after a
     /// ReLU), its weight in panels ([`pack_panels`]), so that the product reads only the
-    /// live columns. Empty for layer 0.
+    /// live columns. Empty for layer 0, and for every layer with bf16 panels.
     panels: Vec<Vec<f32>>,
+    /// The same in bf16 ([`crate::kernels::bf16::pack_panels`]) for layers `1 ..= end`
+    /// when the prefix runs in bf16 (see [`Prefix::new`]); else empty.
+    #[cfg(target_arch = "x86_64")]
+    bf16_panels: Vec<Vec<u16>>,
     /// Layer 1 from block sums, when the network has two inputs (see [`BlockSums`]); then
     /// `panels[1]` holds layer 1's columns in its sorted order.
     block_sums: Option<BlockSums>,
@@ -36,14 +40,36 @@ pub(super) struct Prefix {
 }
 
 impl Prefix {
-    /// The prefix of `model` up to layer `end` (the first masked activation's layer).
-    pub(super) fn new(model: &MaskedMlp, end: usize) -> Self {
+    /// The prefix of `model` up to layer `end` (the first masked activation's layer). With
+    /// `bf16` (asked for only on AVX-512F), layers `1 ..= end` of a network of more than
+    /// three inputs (whose prefix carries no tangents) read bf16 weights: half the bytes of
+    /// the matrix-vector products that bound a wide prefix, the sums still in f32.
+    pub(super) fn new(model: &MaskedMlp, end: usize, bf16: bool) -> Self {
         let block_sums = BlockSums::new(model, end);
+        #[cfg(target_arch = "x86_64")]
+        let bf16 = bf16 && model.n_in() > 3 && is_x86_feature_detected!("avx512f");
+        #[cfg(not(target_arch = "x86_64"))]
+        let bf16 = {
+            let _ = bf16;
+            false
+        };
+        #[cfg(target_arch = "x86_64")]
+        let bf16_panels = (0..=end)
+            .map(|l| {
+                let layer = &model.layers[l];
+                if bf16 && l > 0 {
+                    crate::kernels::bf16::pack_panels(&layer.weight, layer.n_out, layer.n_in)
+                } else {
+                    Vec::new()
+                }
+            })
+            .collect();
         let panels = (0..=end)
             .map(|l| {
                 let layer = &model.layers[l];
                 match (l, &block_sums) {
                     (0, _) => Vec::new(),
+                    _ if bf16 => Vec::new(),
                     (1, Some(bs)) => {
                         let (n_out, n_in) = (layer.n_out, layer.n_in);
                         let mut w = vec![0.0; n_out * n_in];
@@ -62,6 +88,8 @@ impl Prefix {
         Prefix {
             end,
             panels,
+            #[cfg(target_arch = "x86_64")]
+            bf16_panels,
             block_sum_acc: if block_sums.is_some() {
                 vec![0.0; 3 * model.layers[1].n_out]
             } else {
@@ -122,8 +150,15 @@ impl Prefix {
                     (1, Some(bs)) => bs.take_live_runs(x, src, layer.n_in, layer.n_out, acc),
                     _ => false,
                 };
+                #[cfg(target_arch = "x86_64")]
+                let weight = match &self.bf16_panels[l] {
+                    w if !w.is_empty() => PanelWeight::Bf16(w),
+                    _ => PanelWeight::F32(&self.panels[l]),
+                };
+                #[cfg(not(target_arch = "x86_64"))]
+                let weight = PanelWeight::F32(&self.panels[l]);
                 panel_dot_par(
-                    &self.panels[l],
+                    weight,
                     layer.n_out,
                     layer.n_in,
                     src,
@@ -280,7 +315,7 @@ mod tests {
         // ones blur the arc of live units, so more blocks are partly live).
         for (seed, bias) in [(1u64, 0.1), (2, 1.0)] {
             let m = model(200, 64, bias, seed);
-            let mut prefix = Prefix::new(&m, 1);
+            let mut prefix = Prefix::new(&m, 1, false);
             let bs = prefix
                 .block_sums
                 .as_ref()
@@ -355,13 +390,13 @@ mod tests {
     fn block_sums_only_for_two_input_relu_prefixes() {
         let m = model(40, 30, 0.1, 3);
         let end = |m: &MaskedMlp| m.layout().entries()[0].layer;
-        assert!(Prefix::new(&m, end(&m)).block_sums.is_some());
+        assert!(Prefix::new(&m, end(&m), false).block_sums.is_some());
         let all = MaskedMlp::new(m.layers.clone(), Activation::Relu, 0.5, MaskSpec::All).unwrap();
         assert!(
-            Prefix::new(&all, end(&all)).block_sums.is_none(),
+            Prefix::new(&all, end(&all), false).block_sums.is_none(),
             "layer 0 masked: no prefix past it"
         );
         let tanh = MaskedMlp::new(m.layers.clone(), Activation::Tanh, 0.5, MaskSpec::Last).unwrap();
-        assert!(Prefix::new(&tanh, end(&tanh)).block_sums.is_none());
+        assert!(Prefix::new(&tanh, end(&tanh), false).block_sums.is_none());
     }
 }

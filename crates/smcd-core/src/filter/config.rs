@@ -128,7 +128,9 @@ pub struct FilterConfig {
     /// Arithmetic of the particles' products (the layer after the first mask, and every
     /// later layer): `f32` (default), or `bf16`, the planner's bf16 products with f32
     /// sums (AMX, or AVX-512 BF16; a CPU without AVX-512 BF16, or a network that is not
-    /// ReLU, is an error). The prefix before the first mask, the flip corrections, the
+    /// ReLU, is an error). For a network of more than three inputs, the prefix before the
+    /// first mask reads bf16 weights too (its matrix-vector products, f32 sums: half the
+    /// bytes that bound a wide prefix); its first layer, the flip corrections, the
     /// likelihoods and the estimates stay f32, as do MMSE-mask predictions and Jacobians.
     /// The filter's numbers change with the arithmetic (predictions within about 1 % of
     /// f32's), so a bf16 filter follows a different path than an f32 one. Where the first

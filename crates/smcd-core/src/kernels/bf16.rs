@@ -13,6 +13,8 @@
 
 use std::arch::x86_64::*;
 
+use crate::kernels::PANEL;
+
 /// Output units per panel (two vectors of 16 f32).
 pub(crate) const NR: usize = 32;
 /// Rows (candidates) per tile of the micro-kernels.
@@ -123,6 +125,76 @@ impl PackedBf16 {
 /// other; the wide/last step took a fifth longer in its AMX tile loads so.
 pub(crate) fn input_stride(n_in: usize) -> usize {
     panels(n_in) * NR + NR
+}
+
+/// A row-major `rows × cols` weight in bf16 panels of [`PANEL`] rows, for the prefix's
+/// matrix-vector product under bf16 ([`panel_pieces`]): as [`crate::kernels::pack_panels`]
+/// (panel `b`, column `j`: a piece of `PANEL` values), with each piece's 32-row groups
+/// stored as 16 words, word `t` holding row `t` in its low half and row `t + 16` in its
+/// high half, so that a shift and a mask turn a 64-byte load into two f32 vectors of rows.
+pub(crate) fn pack_panels(w: &[f32], rows: usize, cols: usize) -> Vec<u16> {
+    let panels = rows.div_ceil(PANEL);
+    let mut out = vec![0u16; panels * cols * PANEL];
+    for o in 0..rows {
+        let (b, r) = (o / PANEL, o % PANEL);
+        let (g, t) = (r / 32, r % 32);
+        for j in 0..cols {
+            out[(b * cols + j) * PANEL + g * 32 + (t % 16) * 2 + t / 16] = to_bf16(w[o * cols + j]);
+        }
+    }
+    out
+}
+
+/// Panels `p0 .. p0 + n` of a [`pack_panels`] weight times one vector, given by its live
+/// columns (`live`, increasing) and their values: `dst[p·PANEL + r] = Σ_l x_l · w[r, live_l]`
+/// in f32, each output summed in the order of `live` (fused multiply-adds, as the f32
+/// panels are).
+///
+/// # Safety
+/// The CPU must have AVX-512F.
+#[target_feature(enable = "avx512f")]
+pub(crate) unsafe fn panel_pieces(
+    packed: &[u16],
+    cols: usize,
+    live: &[u32],
+    live_x: &[f32],
+    p0: usize,
+    n: usize,
+    dst: &mut [f32],
+) {
+    assert!(packed.len() >= (p0 + n) * cols * PANEL && dst.len() >= n * PANEL);
+    assert!(live_x.len() >= live.len() && live.iter().all(|&j| (j as usize) < cols));
+    let high = _mm512_set1_epi32(0xFFFF_0000u32 as i32);
+    for p in 0..n {
+        let panel = &packed[(p0 + p) * cols * PANEL..(p0 + p + 1) * cols * PANEL];
+        let mut acc = [_mm512_setzero_ps(); PANEL / 16];
+        for (l, &j) in live.iter().enumerate() {
+            if let Some(&ahead) = live.get(l + 8) {
+                let at = panel[ahead as usize * PANEL..].as_ptr();
+                // SAFETY: a prefetch reads nothing architecturally; the address is a
+                // column piece of `panel` (columns are asserted below `cols`).
+                unsafe {
+                    for line in 0..PANEL / 32 {
+                        _mm_prefetch::<_MM_HINT_T0>(at.add(line * 32).cast());
+                    }
+                }
+            }
+            let xj = _mm512_set1_ps(live_x[l]);
+            let piece = panel[j as usize * PANEL..].as_ptr();
+            for g in 0..PANEL / 32 {
+                // SAFETY: 32 values of the piece of column `j < cols`, within `panel`.
+                let words = unsafe { _mm512_loadu_si512(piece.add(g * 32).cast()) };
+                let lo = _mm512_castsi512_ps(_mm512_slli_epi32::<16>(words));
+                let hi = _mm512_castsi512_ps(_mm512_and_si512(words, high));
+                acc[2 * g] = _mm512_fmadd_ps(xj, lo, acc[2 * g]);
+                acc[2 * g + 1] = _mm512_fmadd_ps(xj, hi, acc[2 * g + 1]);
+            }
+        }
+        for (v, a) in acc.iter().enumerate() {
+            // SAFETY: 16 values within `dst` (asserted).
+            unsafe { _mm512_storeu_ps(dst[p * PANEL + v * 16..].as_mut_ptr(), *a) };
+        }
+    }
 }
 
 /// A raw pointer that a block of panels on another thread writes through; blocks write

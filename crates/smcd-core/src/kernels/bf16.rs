@@ -634,8 +634,13 @@ unsafe fn amx_layer(w: &PackedBf16, x: &[u16], n: usize, store: Store<'_>, split
         // public entry points.
         unsafe {
             std::arch::asm!("ldtilecfg [{}]", in(reg) TILE_CONFIG.0.as_ptr(), options(nostack, readonly));
+            let chunks = w.pairs / 16;
             for pi in p0..p1 {
                 let panel = w.data[pi * w.pairs * NR * 2..].as_ptr();
+                // A panel whose second 16 units are all padding (the last of 41 outputs,
+                // say) skips their loads and products (they stay zero, as the product
+                // with zero weights would leave them).
+                let half = w.n_out - pi * NR <= 16;
                 let mut i0 = 0;
                 while i0 < n {
                     std::arch::asm!(
@@ -647,11 +652,37 @@ unsafe fn amx_layer(w: &PackedBf16, x: &[u16], n: usize, store: Store<'_>, split
                     );
                     let a = x[i0 * lda..].as_ptr();
                     let a_stride = lda * 2;
-                    for c in 0..w.pairs / 16 {
+                    for c in 0..chunks {
                         let a0 = a.add(c * 32);
                         let a1 = a0.add(16 * lda);
                         let b0 = panel.add(c * 16 * NR * 2);
                         let b1 = b0.add(NR);
+                        // The tiles two chunks ahead asked of the cache: the 32 input rows
+                        // are 32 streams the prefetchers do not follow (28 -> 21 us a call
+                        // of 128 rows × 1024 inputs × 41 outputs, in isolation).
+                        if c + 2 < chunks {
+                            let (a2, b2) = (a0.add(64), b0.add(2 * 16 * NR * 2));
+                            for r in 0..AMX_ROWS {
+                                _mm_prefetch::<_MM_HINT_T0>(a2.add(r * lda).cast());
+                                _mm_prefetch::<_MM_HINT_T0>(b2.add(r * 32).cast());
+                            }
+                        }
+                        if half {
+                            std::arch::asm!(
+                                "tileloadd tmm4, [{a0} + {sa}*1]",
+                                "tileloadd tmm5, [{a1} + {sa}*1]",
+                                "tileloadd tmm6, [{b0} + {sb}*1]",
+                                "tdpbf16ps tmm0, tmm4, tmm6",
+                                "tdpbf16ps tmm2, tmm5, tmm6",
+                                a0 = in(reg) a0,
+                                a1 = in(reg) a1,
+                                b0 = in(reg) b0,
+                                sa = in(reg) a_stride,
+                                sb = in(reg) NR * 4,
+                                options(nostack, readonly)
+                            );
+                            continue;
+                        }
                         std::arch::asm!(
                             "tileloadd tmm4, [{a0} + {sa}*1]",
                             "tileloadd tmm5, [{a1} + {sa}*1]",

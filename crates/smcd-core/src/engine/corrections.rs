@@ -11,12 +11,24 @@ use super::chunk::ChunkMasks;
 /// The columns of the layer after the first mask, for the corrections.
 #[derive(Debug)]
 pub(super) struct Corrections {
-    /// When that layer has at most 4 outputs: column `j` padded to 4, so that a flip's
-    /// correction is one 4-wide multiply-add on a register accumulator, from a table a
-    /// quarter of L1 (16 KiB for 1024 units).
-    columns4: Vec<[f32; 4]>,
-    /// When it has 5 to 8 outputs: column `j` padded to 8, likewise.
-    columns8: Vec<[f32; 8]>,
+    /// Column `j` padded with zeros to a register width, so that a flip's correction is a
+    /// few whole-vector multiply-adds on register accumulators (4 outputs: one 4-wide
+    /// add from a table a quarter of L1, 16 KiB for 1024 units; 41 outputs: three
+    /// 16-wide ones, where the unpadded 41 took two and a scalar tail of nine).
+    padded: Padded,
+}
+
+/// [`Corrections`]' padded columns, by width (`None`: more than 64 outputs, where the
+/// columns are used as they are).
+#[derive(Debug)]
+enum Padded {
+    None,
+    L4(Vec<[f32; 4]>),
+    L8(Vec<[f32; 8]>),
+    L16(Vec<[f32; 16]>),
+    L32(Vec<[f32; 32]>),
+    L48(Vec<[f32; 48]>),
+    L64(Vec<[f32; 64]>),
 }
 
 /// The terms of one input's corrections: the first masked activation, its folded values
@@ -39,18 +51,16 @@ fn padded<const L: usize>(columns: &[f32], rows: usize, width: usize) -> Vec<[f3
 impl Corrections {
     /// For a next layer given by `columns` (`rows` each, `width` columns).
     pub(super) fn new(columns: &[f32], rows: usize, width: usize) -> Self {
-        Corrections {
-            columns4: if rows <= 4 {
-                padded(columns, rows, width)
-            } else {
-                Vec::new()
-            },
-            columns8: if (5..=8).contains(&rows) {
-                padded(columns, rows, width)
-            } else {
-                Vec::new()
-            },
-        }
+        let padded = match rows {
+            0..=4 => Padded::L4(padded(columns, rows, width)),
+            5..=8 => Padded::L8(padded(columns, rows, width)),
+            9..=16 => Padded::L16(padded(columns, rows, width)),
+            17..=32 => Padded::L32(padded(columns, rows, width)),
+            33..=48 => Padded::L48(padded(columns, rows, width)),
+            49..=64 => Padded::L64(padded(columns, rows, width)),
+            _ => Padded::None,
+        };
+        Corrections { padded }
     }
 
     /// Run `chunk`'s transition, correcting each particle's base (column `k` of `bases`,
@@ -59,12 +69,14 @@ impl Corrections {
     pub(super) fn apply(&self, terms: Terms<'_>, chunk: &mut impl ChunkMasks, bases: &mut [f32]) {
         with_simd(
             #[inline(always)]
-            || {
-                if !self.columns4.is_empty() {
-                    apply_in_registers(&self.columns4, terms, chunk, bases);
-                } else if !self.columns8.is_empty() {
-                    apply_in_registers(&self.columns8, terms, chunk, bases);
-                } else {
+            || match &self.padded {
+                Padded::L4(c) => apply_in_registers(c, terms, chunk, bases),
+                Padded::L8(c) => apply_in_registers(c, terms, chunk, bases),
+                Padded::L16(c) => apply_in_registers(c, terms, chunk, bases),
+                Padded::L32(c) => apply_in_registers(c, terms, chunk, bases),
+                Padded::L48(c) => apply_in_registers(c, terms, chunk, bases),
+                Padded::L64(c) => apply_in_registers(c, terms, chunk, bases),
+                Padded::None => {
                     let rows = terms.rows;
                     chunk.transition(
                         #[inline(always)]

@@ -106,13 +106,20 @@ fn wide_output_layers_keep_their_tables_in_cache() {
 /// Output widths on each side of the engine's thresholds, with shared ancestors: up to
 /// four outputs take the masked sums (here over 100 units, not a whole number of mask
 /// words, and over one word) and the 4-wide corrections; six take the tables and the
-/// 8-wide corrections.
+/// 8-wide corrections; 9, 17, 33 and 49 outputs are the fewest of the 16-, 32-, 48- and
+/// 64-wide ones, 64 the most, and 65 takes the unpadded columns.
 #[test]
 fn small_output_widths_with_shared_ancestors() {
     for (widths, seed) in [
         (&[2, 100, 100, 4][..], 9),
         (&[2, 64, 1][..], 10),
         (&[3, 130, 130, 6][..], 11),
+        (&[5, 96, 9][..], 12),
+        (&[5, 96, 17][..], 13),
+        (&[5, 96, 33][..], 14),
+        (&[5, 96, 49][..], 15),
+        (&[5, 96, 64][..], 16),
+        (&[5, 96, 65][..], 17),
     ] {
         let fams = check(widths, MaskSpec::Last, 0.01, 400, seed);
         assert!(

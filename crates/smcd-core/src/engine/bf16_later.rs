@@ -170,11 +170,28 @@ impl Bf16Base {
         }
     }
 
+    /// Whether the base's input rows are built in L1 by the AMX kernel
+    /// ([`bf16::amx_masked_layer`]: at most two panels of outputs), rather than written
+    /// out whole first.
+    fn rows_in_l1(&self) -> bool {
+        panels(self.packed.n_out) <= 2 && bf16::amx_available()
+    }
+
+    /// Input chunks of 32 units (whole panels; the stride's extra cache line is not read).
+    fn chunks(&self) -> usize {
+        panels(self.packed.n_in) * NR / 32
+    }
+
     /// Grow `s` for `count` mask sets (a no-op once grown).
     pub(super) fn ensure(&self, s: &mut BaseScratch, count: usize) {
         let padded = count.div_ceil(AMX_ROWS) * AMX_ROWS;
         let (stride, ldo) = (self.packed.input_stride(), panels(self.packed.n_out) * NR);
-        if s.a.len() < padded * stride {
+        if self.rows_in_l1() {
+            let chunks = self.chunks();
+            if s.bits.len() < padded * chunks {
+                s.bits.resize(padded * chunks, 0);
+            }
+        } else if s.a.len() < padded * stride {
             s.a.resize(padded * stride, 0);
         }
         if s.out.len() < padded * ldo {
@@ -194,6 +211,31 @@ impl Bf16Base {
         self.ensure(s, count);
         let (stride, rows) = (self.packed.input_stride(), self.packed.n_out);
         let ldo = panels(rows) * NR;
+        if self.rows_in_l1() {
+            let chunks = self.chunks();
+            let padded = count.div_ceil(AMX_ROWS) * AMX_ROWS;
+            for (k, row) in s.bits[..padded * chunks]
+                .chunks_exact_mut(chunks)
+                .enumerate()
+            {
+                if k < count {
+                    let words = masks(k);
+                    for (c, b) in row.iter_mut().enumerate() {
+                        *b = bits32(words, offset + c * 32);
+                    }
+                } else {
+                    row.fill(0);
+                }
+            }
+            // SAFETY: as below; `rows_in_l1` checked AMX and the panel count.
+            unsafe {
+                bf16::amx_masked_layer(&self.packed, &self.fold, &s.bits, count, &mut s.out, ldo)
+            };
+            for (k, col) in dst[..rows * count].chunks_exact_mut(rows).enumerate() {
+                col.copy_from_slice(&s.out[k * ldo..k * ldo + rows]);
+            }
+            return;
+        }
         for k in 0..count {
             // SAFETY: `Bf16Base` exists only where `bf16::available()`.
             unsafe {
@@ -318,6 +360,71 @@ unsafe fn drop_units(row: &mut [u16], words: &[u64], offset: usize) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::rng::Rng;
+
+    /// The AMX kernel that builds each set's input rows in L1 gives bit for bit the sums
+    /// of the rows written out whole (`masked_row`, then `last_layer`): one panel, two,
+    /// a half-padding second panel, a set count that is not whole row blocks, inputs not
+    /// a whole panel, and a mask offset within a word.
+    #[test]
+    fn rows_built_in_l1_match_rows_written_out() {
+        if !bf16::amx_available() {
+            eprintln!("skipped: AMX is not available");
+            return;
+        }
+        let mut rng = Rng::from_seed(3);
+        for (n_out, n_in, count, offset) in [
+            (9, 100, 37usize, 7usize),
+            (41, 1024, 128, 0),
+            (64, 70, 5, 40),
+        ] {
+            let w: Vec<f32> = (0..n_out * n_in).map(|_| rng.normal() as f32).collect();
+            let bias: Vec<f32> = (0..n_out).map(|_| rng.normal() as f32).collect();
+            let packed = PackedBf16::new(&w, &bias, n_out, n_in);
+            let stride = packed.input_stride();
+            let mut fold = vec![0u16; stride];
+            for f in &mut fold[..n_in] {
+                *f = bf16::to_bf16(rng.normal() as f32);
+            }
+            let words: Vec<Vec<u64>> = (0..count)
+                .map(|_| {
+                    (0..(offset + n_in).div_ceil(64))
+                        .map(|_| rng.next_u64())
+                        .collect()
+                })
+                .collect();
+            let ldo = panels(n_out) * NR;
+            let padded = count.div_ceil(AMX_ROWS) * AMX_ROWS;
+            let mut rows = vec![0u16; padded * stride];
+            for (k, m) in words.iter().enumerate() {
+                // SAFETY: AMX implies AVX-512F and BW.
+                unsafe { masked_row(&fold, m, offset, &mut rows[k * stride..(k + 1) * stride]) };
+            }
+            let mut want = vec![0.0f32; count * ldo];
+            // SAFETY: AMX implies AVX-512 BF16; `rows` holds whole row blocks.
+            unsafe { bf16::last_layer(&packed, &rows, count, &mut want, ldo, 1) };
+            let chunks = panels(n_in) * NR / 32;
+            let mut bits = vec![0u32; padded * chunks];
+            for (k, m) in words.iter().enumerate() {
+                for c in 0..chunks {
+                    bits[k * chunks + c] = bits32(m, offset + c * 32);
+                }
+            }
+            let mut got = vec![0.0f32; count * ldo];
+            // SAFETY: AMX is available; `bits` covers whole row blocks.
+            unsafe { bf16::amx_masked_layer(&packed, &fold, &bits, count, &mut got, ldo) };
+            for k in 0..count {
+                for o in 0..n_out {
+                    let (a, b) = (want[k * ldo + o], got[k * ldo + o]);
+                    assert_eq!(
+                        a.to_bits(),
+                        b.to_bits(),
+                        "{n_out} outputs, set {k}, output {o}"
+                    );
+                }
+            }
+        }
+    }
 
     #[test]
     fn bits32_reads_across_words() {

@@ -46,6 +46,9 @@ pub(crate) struct ChunkScratch {
 pub(crate) struct BaseScratch {
     pub(crate) a: Vec<u16>,
     pub(crate) out: Vec<f32>,
+    /// Each set's mask bits, 32 per input chunk, for the AMX kernel that builds its
+    /// input rows in L1 (`bf16::amx_masked_layer`).
+    pub(crate) bits: Vec<u32>,
 }
 
 /// The scratch a base evaluation writes besides its output.

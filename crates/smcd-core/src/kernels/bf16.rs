@@ -724,6 +724,130 @@ unsafe fn amx_layer(w: &PackedBf16, x: &[u16], n: usize, store: Store<'_>, split
     });
 }
 
+/// A layer of at most two panels (64 outputs) on AMX tiles whose input rows are masked
+/// copies of one vector: row `i` is `x ⊙ m_i`, `m_i`'s 32 bits of chunk `c` (inputs
+/// `32c ..`) being `bits[i · chunks + c]` (`chunks = input_stride / 32` rounded down to
+/// whole tiles; `bits` covers `n` rows rounded up to [`AMX_ROWS`], zero in the extra
+/// rows). Each chunk's 32 rows are built by masked moves into a 2 KiB tile in L1 just
+/// before they are loaded, instead of being written to memory as whole rows first (a
+/// chunk of 128 sets × 1024 units is 256 KiB of rows, read back from L2 for each panel).
+/// `out[i, :] = Σ_k (x ⊙ m_i)_k w[:, k] + bias`, f32, stride `ldo`; the same sums, in
+/// the same order, as [`last_layer`] on the materialised rows.
+///
+/// # Safety
+/// [`amx_available`] must be true.
+#[target_feature(enable = "avx512f,avx512bw")]
+pub(crate) unsafe fn amx_masked_layer(
+    w: &PackedBf16,
+    x: &[u16],
+    bits: &[u32],
+    n: usize,
+    out: &mut [f32],
+    ldo: usize,
+) {
+    let p = panels(w.n_out);
+    let chunks = w.pairs / 16;
+    let blocks = n.div_ceil(AMX_ROWS);
+    assert!(p <= 2 && w.pairs.is_multiple_of(16) && x.len() >= chunks * 32);
+    assert!(bits.len() >= blocks * AMX_ROWS * chunks);
+    assert!(ldo >= p * NR && out.len() >= n * ldo);
+    /// Two staging tiles of 32 rows × 32 values, used in turn.
+    #[repr(C, align(64))]
+    struct Stage([u16; 2 * AMX_ROWS * 32]);
+    let mut stage = Stage([0; 2 * AMX_ROWS * 32]);
+    let mut sums = [0.0f32; AMX_ROWS * NR];
+    let store = Store::Linear {
+        out: out.as_mut_ptr(),
+        ldo,
+    };
+    // SAFETY: the caller checked AMX; the asserts bound the reads of `x`, `bits` and the
+    // panels, the tile loads read the staging tiles and whole panel chunks, and the
+    // stores write `n` rows of `out`.
+    unsafe {
+        std::arch::asm!("ldtilecfg [{}]", in(reg) TILE_CONFIG.0.as_ptr(), options(nostack, readonly));
+        for block in 0..blocks {
+            let i0 = block * AMX_ROWS;
+            let row_bits = &bits[i0 * chunks..(i0 + AMX_ROWS) * chunks];
+            for pi in 0..p {
+                let panel = w.data[pi * w.pairs * NR * 2..].as_ptr();
+                let half = w.n_out - pi * NR <= 16;
+                std::arch::asm!(
+                    "tilezero tmm0",
+                    "tilezero tmm1",
+                    "tilezero tmm2",
+                    "tilezero tmm3",
+                    options(nostack, nomem)
+                );
+                for c in 0..chunks {
+                    let a0 = stage.0[(c % 2) * AMX_ROWS * 32..].as_mut_ptr();
+                    let v = _mm512_loadu_si512(x[c * 32..].as_ptr().cast());
+                    for r in 0..AMX_ROWS {
+                        let keep = row_bits[r * chunks + c];
+                        _mm512_store_si512(a0.add(r * 32).cast(), _mm512_maskz_mov_epi16(keep, v));
+                    }
+                    let a1 = a0.add(16 * 32);
+                    let b0 = panel.add(c * 16 * NR * 2);
+                    let b1 = b0.add(NR);
+                    if c + 2 < chunks {
+                        let b2 = b0.add(2 * 16 * NR * 2);
+                        for l in 0..32 {
+                            _mm_prefetch::<_MM_HINT_T0>(b2.add(l * 32).cast());
+                        }
+                    }
+                    if half {
+                        std::arch::asm!(
+                            "tileloadd tmm4, [{a0} + {sa}*1]",
+                            "tileloadd tmm5, [{a1} + {sa}*1]",
+                            "tileloadd tmm6, [{b0} + {sb}*1]",
+                            "tdpbf16ps tmm0, tmm4, tmm6",
+                            "tdpbf16ps tmm2, tmm5, tmm6",
+                            a0 = in(reg) a0,
+                            a1 = in(reg) a1,
+                            b0 = in(reg) b0,
+                            sa = in(reg) 64usize,
+                            sb = in(reg) NR * 4,
+                            options(nostack, readonly)
+                        );
+                        continue;
+                    }
+                    std::arch::asm!(
+                        "tileloadd tmm4, [{a0} + {sa}*1]",
+                        "tileloadd tmm5, [{a1} + {sa}*1]",
+                        "tileloadd tmm6, [{b0} + {sb}*1]",
+                        "tileloadd tmm7, [{b1} + {sb}*1]",
+                        "tdpbf16ps tmm0, tmm4, tmm6",
+                        "tdpbf16ps tmm1, tmm4, tmm7",
+                        "tdpbf16ps tmm2, tmm5, tmm6",
+                        "tdpbf16ps tmm3, tmm5, tmm7",
+                        a0 = in(reg) a0,
+                        a1 = in(reg) a1,
+                        b0 = in(reg) b0,
+                        b1 = in(reg) b1,
+                        sa = in(reg) 64usize,
+                        sb = in(reg) NR * 4,
+                        options(nostack, readonly)
+                    );
+                }
+                let s = sums.as_mut_ptr();
+                std::arch::asm!(
+                    "tilestored [{s0} + {st}*1], tmm0",
+                    "tilestored [{s1} + {st}*1], tmm1",
+                    "tilestored [{s2} + {st}*1], tmm2",
+                    "tilestored [{s3} + {st}*1], tmm3",
+                    s0 = in(reg) s,
+                    s1 = in(reg) s.add(16),
+                    s2 = in(reg) s.add(16 * NR),
+                    s3 = in(reg) s.add(16 * NR + 16),
+                    st = in(reg) NR * 4,
+                    options(nostack)
+                );
+                store_sums(&sums, (n - i0).min(AMX_ROWS), w, pi, i0, store);
+            }
+        }
+        std::arch::asm!("tilerelease", options(nostack, nomem));
+    }
+}
+
 /// [`Store`] sent to the panel blocks' threads (they write disjoint columns).
 #[derive(Clone, Copy)]
 struct SendStore<'a>(Store<'a>);

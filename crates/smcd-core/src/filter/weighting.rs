@@ -48,11 +48,28 @@ impl ObsNoise {
             .zip(new_log_weights.iter_mut())
             .enumerate()
         {
-            let mut sq = 0.0;
-            for ((&zo, &yo), &iv) in z.iter().zip(y).zip(&self.inv_var) {
-                let e = f64::from(zo) - f64::from(yo);
-                sq += e * e * iv;
+            // Eight running sums (output `o` into sum `o % 8`, added in a fixed tree):
+            // one sum was a chain of dependent additions, 41 of them for the wide model's
+            // outputs. Up to two outputs the result is the single sum's.
+            let mut acc = [0.0f64; 8];
+            let (zs, ys, ivs) = (
+                z.chunks_exact(8),
+                y.chunks_exact(8),
+                self.inv_var.chunks_exact(8),
+            );
+            let tail = (zs.remainder(), ys.remainder(), ivs.remainder());
+            for ((zc, yc), ic) in zs.zip(ys).zip(ivs) {
+                for l in 0..8 {
+                    let e = f64::from(zc[l]) - f64::from(yc[l]);
+                    acc[l] += e * e * ic[l];
+                }
             }
+            for (l, ((&zo, &yo), &iv)) in tail.0.iter().zip(tail.1).zip(tail.2).enumerate() {
+                let e = f64::from(zo) - f64::from(yo);
+                acc[l] += e * e * iv;
+            }
+            let sq =
+                ((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7]));
             let ll = self.log_norm - 0.5 * sq;
             let ll = if ll.is_nan() { f64::NEG_INFINITY } else { ll };
             *o = log_weights[k] + ll;
@@ -136,4 +153,50 @@ pub(super) fn normalise(
         max_log_likelihood: all.log_likelihood,
         ess: 1.0 / sum_sq,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::Rng;
+
+    /// The eight-sum log-likelihood against the Gaussian's log density summed naively, for
+    /// output counts on each side of eight; a NaN prediction scores `-∞`.
+    #[test]
+    fn scores_match_the_naive_log_density() {
+        let mut rng = Rng::from_seed(5);
+        for n_out in [1, 2, 7, 8, 9, 16, 41] {
+            let sigma: Vec<f64> = (0..n_out).map(|_| 0.1 + rng.uniform()).collect();
+            let noise = ObsNoise::new(&SigmaObs::PerOutput(sigma.clone()), n_out);
+            let z: Vec<f32> = (0..n_out).map(|_| rng.normal() as f32).collect();
+            let n = 5;
+            let mut preds: Vec<f32> = (0..n * n_out).map(|_| rng.normal() as f32).collect();
+            preds[4 * n_out + n_out / 2] = f32::NAN;
+            let old: Vec<f64> = (0..n).map(|_| rng.normal()).collect();
+            let mut new = vec![0.0; n];
+            let m = noise.score_chunk(&z, &preds, &old, &mut new);
+            let mut best = f64::NEG_INFINITY;
+            for k in 0..n {
+                let ll: f64 = (0..n_out)
+                    .map(|o| {
+                        let e = f64::from(z[o]) - f64::from(preds[k * n_out + o]);
+                        let s = sigma[o];
+                        -0.5 * (2.0 * std::f64::consts::PI).ln() - s.ln() - 0.5 * e * e / (s * s)
+                    })
+                    .sum();
+                if k == 4 {
+                    assert_eq!(new[k], f64::NEG_INFINITY, "{n_out} outputs: NaN prediction");
+                    continue;
+                }
+                best = best.max(ll);
+                let want = old[k] + ll;
+                assert!(
+                    (new[k] - want).abs() <= 1e-12 * (1.0 + want.abs()),
+                    "{n_out} outputs, particle {k}: {} vs {want}",
+                    new[k]
+                );
+            }
+            assert!((m.log_likelihood - best).abs() <= 1e-12 * (1.0 + best.abs()));
+        }
+    }
 }

@@ -615,6 +615,101 @@ const TILE_CONFIG: TileConfig = {
     TileConfig(c)
 };
 
+/// Zero the four sum tiles (`tmm0`–`tmm3`).
+///
+/// # Safety
+/// The tile configuration must be loaded.
+#[inline(always)]
+unsafe fn zero_sums() {
+    // SAFETY: forwarded from the caller.
+    unsafe {
+        std::arch::asm!(
+            "tilezero tmm0",
+            "tilezero tmm1",
+            "tilezero tmm2",
+            "tilezero tmm3",
+            options(nostack, nomem)
+        );
+    }
+}
+
+/// One chunk of 32 inputs into the sum tiles: two 16-row input tiles from `a0` and `a1`
+/// (rows `a_stride` bytes apart) times a panel's chunk at `b0` (both 16-unit halves, or
+/// the first only when the second is padding: `half`).
+///
+/// # Safety
+/// The tile configuration must be loaded; 16 rows of 64 bytes from `a0` and `a1`, and
+/// the chunk's 16 rows of 128 bytes from `b0`, must be readable.
+#[inline(always)]
+unsafe fn chunk_products(
+    a0: *const u16,
+    a1: *const u16,
+    a_stride: usize,
+    b0: *const u16,
+    half: bool,
+) {
+    // SAFETY: forwarded from the caller.
+    unsafe {
+        if half {
+            std::arch::asm!(
+                "tileloadd tmm4, [{a0} + {sa}*1]",
+                "tileloadd tmm5, [{a1} + {sa}*1]",
+                "tileloadd tmm6, [{b0} + {sb}*1]",
+                "tdpbf16ps tmm0, tmm4, tmm6",
+                "tdpbf16ps tmm2, tmm5, tmm6",
+                a0 = in(reg) a0,
+                a1 = in(reg) a1,
+                b0 = in(reg) b0,
+                sa = in(reg) a_stride,
+                sb = in(reg) NR * 4,
+                options(nostack, readonly)
+            );
+            return;
+        }
+        std::arch::asm!(
+            "tileloadd tmm4, [{a0} + {sa}*1]",
+            "tileloadd tmm5, [{a1} + {sa}*1]",
+            "tileloadd tmm6, [{b0} + {sb}*1]",
+            "tileloadd tmm7, [{b1} + {sb}*1]",
+            "tdpbf16ps tmm0, tmm4, tmm6",
+            "tdpbf16ps tmm1, tmm4, tmm7",
+            "tdpbf16ps tmm2, tmm5, tmm6",
+            "tdpbf16ps tmm3, tmm5, tmm7",
+            a0 = in(reg) a0,
+            a1 = in(reg) a1,
+            b0 = in(reg) b0,
+            b1 = in(reg) b0.add(NR),
+            sa = in(reg) a_stride,
+            sb = in(reg) NR * 4,
+            options(nostack, readonly)
+        );
+    }
+}
+
+/// The four sum tiles into `sums` (32 rows of [`NR`], row-major).
+///
+/// # Safety
+/// The tile configuration must be loaded.
+#[inline(always)]
+unsafe fn store_tiles(sums: &mut [f32; AMX_ROWS * NR]) {
+    let s = sums.as_mut_ptr();
+    // SAFETY: four 16 × 16 tiles at row stride NR floats, within `sums`.
+    unsafe {
+        std::arch::asm!(
+            "tilestored [{s0} + {st}*1], tmm0",
+            "tilestored [{s1} + {st}*1], tmm1",
+            "tilestored [{s2} + {st}*1], tmm2",
+            "tilestored [{s3} + {st}*1], tmm3",
+            s0 = in(reg) s,
+            s1 = in(reg) s.add(16),
+            s2 = in(reg) s.add(16 * NR),
+            s3 = in(reg) s.add(16 * NR + 16),
+            st = in(reg) NR * 4,
+            options(nostack)
+        );
+    }
+}
+
 /// A bf16 layer on AMX tiles (`tdpbf16ps`), with the same result layout as
 /// [`hidden_layer`] / [`last_layer`] (`store`); `x` must hold `n` rows rounded up to
 /// [`AMX_ROWS`] (the extra rows are computed and dropped).
@@ -643,20 +738,13 @@ unsafe fn amx_layer(w: &PackedBf16, x: &[u16], n: usize, store: Store<'_>, split
                 let half = w.n_out - pi * NR <= 16;
                 let mut i0 = 0;
                 while i0 < n {
-                    std::arch::asm!(
-                        "tilezero tmm0",
-                        "tilezero tmm1",
-                        "tilezero tmm2",
-                        "tilezero tmm3",
-                        options(nostack, nomem)
-                    );
+                    zero_sums();
                     let a = x[i0 * lda..].as_ptr();
                     let a_stride = lda * 2;
                     for c in 0..chunks {
                         let a0 = a.add(c * 32);
                         let a1 = a0.add(16 * lda);
                         let b0 = panel.add(c * 16 * NR * 2);
-                        let b1 = b0.add(NR);
                         // The tiles two chunks ahead asked of the cache: the 32 input rows
                         // are 32 streams the prefetchers do not follow (28 -> 21 us a call
                         // of 128 rows × 1024 inputs × 41 outputs, in isolation).
@@ -667,53 +755,9 @@ unsafe fn amx_layer(w: &PackedBf16, x: &[u16], n: usize, store: Store<'_>, split
                                 _mm_prefetch::<_MM_HINT_T0>(b2.add(r * 32).cast());
                             }
                         }
-                        if half {
-                            std::arch::asm!(
-                                "tileloadd tmm4, [{a0} + {sa}*1]",
-                                "tileloadd tmm5, [{a1} + {sa}*1]",
-                                "tileloadd tmm6, [{b0} + {sb}*1]",
-                                "tdpbf16ps tmm0, tmm4, tmm6",
-                                "tdpbf16ps tmm2, tmm5, tmm6",
-                                a0 = in(reg) a0,
-                                a1 = in(reg) a1,
-                                b0 = in(reg) b0,
-                                sa = in(reg) a_stride,
-                                sb = in(reg) NR * 4,
-                                options(nostack, readonly)
-                            );
-                            continue;
-                        }
-                        std::arch::asm!(
-                            "tileloadd tmm4, [{a0} + {sa}*1]",
-                            "tileloadd tmm5, [{a1} + {sa}*1]",
-                            "tileloadd tmm6, [{b0} + {sb}*1]",
-                            "tileloadd tmm7, [{b1} + {sb}*1]",
-                            "tdpbf16ps tmm0, tmm4, tmm6",
-                            "tdpbf16ps tmm1, tmm4, tmm7",
-                            "tdpbf16ps tmm2, tmm5, tmm6",
-                            "tdpbf16ps tmm3, tmm5, tmm7",
-                            a0 = in(reg) a0,
-                            a1 = in(reg) a1,
-                            b0 = in(reg) b0,
-                            b1 = in(reg) b1,
-                            sa = in(reg) a_stride,
-                            sb = in(reg) NR * 4,
-                            options(nostack, readonly)
-                        );
+                        chunk_products(a0, a1, a_stride, b0, half);
                     }
-                    let s = sums.as_mut_ptr();
-                    std::arch::asm!(
-                        "tilestored [{s0} + {st}*1], tmm0",
-                        "tilestored [{s1} + {st}*1], tmm1",
-                        "tilestored [{s2} + {st}*1], tmm2",
-                        "tilestored [{s3} + {st}*1], tmm3",
-                        s0 = in(reg) s,
-                        s1 = in(reg) s.add(16),
-                        s2 = in(reg) s.add(16 * NR),
-                        s3 = in(reg) s.add(16 * NR + 16),
-                        st = in(reg) NR * 4,
-                        options(nostack)
-                    );
+                    store_tiles(&mut sums);
                     let rows = (n - i0).min(AMX_ROWS);
                     store_sums(&sums, rows, w, pi, i0, store.get());
                     i0 += AMX_ROWS;
@@ -771,13 +815,7 @@ pub(crate) unsafe fn amx_masked_layer(
             for pi in 0..p {
                 let panel = w.data[pi * w.pairs * NR * 2..].as_ptr();
                 let half = w.n_out - pi * NR <= 16;
-                std::arch::asm!(
-                    "tilezero tmm0",
-                    "tilezero tmm1",
-                    "tilezero tmm2",
-                    "tilezero tmm3",
-                    options(nostack, nomem)
-                );
+                zero_sums();
                 for c in 0..chunks {
                     let a0 = stage.0[(c % 2) * AMX_ROWS * 32..].as_mut_ptr();
                     let v = _mm512_loadu_si512(x[c * 32..].as_ptr().cast());
@@ -787,60 +825,15 @@ pub(crate) unsafe fn amx_masked_layer(
                     }
                     let a1 = a0.add(16 * 32);
                     let b0 = panel.add(c * 16 * NR * 2);
-                    let b1 = b0.add(NR);
                     if c + 2 < chunks {
                         let b2 = b0.add(2 * 16 * NR * 2);
                         for l in 0..32 {
                             _mm_prefetch::<_MM_HINT_T0>(b2.add(l * 32).cast());
                         }
                     }
-                    if half {
-                        std::arch::asm!(
-                            "tileloadd tmm4, [{a0} + {sa}*1]",
-                            "tileloadd tmm5, [{a1} + {sa}*1]",
-                            "tileloadd tmm6, [{b0} + {sb}*1]",
-                            "tdpbf16ps tmm0, tmm4, tmm6",
-                            "tdpbf16ps tmm2, tmm5, tmm6",
-                            a0 = in(reg) a0,
-                            a1 = in(reg) a1,
-                            b0 = in(reg) b0,
-                            sa = in(reg) 64usize,
-                            sb = in(reg) NR * 4,
-                            options(nostack, readonly)
-                        );
-                        continue;
-                    }
-                    std::arch::asm!(
-                        "tileloadd tmm4, [{a0} + {sa}*1]",
-                        "tileloadd tmm5, [{a1} + {sa}*1]",
-                        "tileloadd tmm6, [{b0} + {sb}*1]",
-                        "tileloadd tmm7, [{b1} + {sb}*1]",
-                        "tdpbf16ps tmm0, tmm4, tmm6",
-                        "tdpbf16ps tmm1, tmm4, tmm7",
-                        "tdpbf16ps tmm2, tmm5, tmm6",
-                        "tdpbf16ps tmm3, tmm5, tmm7",
-                        a0 = in(reg) a0,
-                        a1 = in(reg) a1,
-                        b0 = in(reg) b0,
-                        b1 = in(reg) b1,
-                        sa = in(reg) 64usize,
-                        sb = in(reg) NR * 4,
-                        options(nostack, readonly)
-                    );
+                    chunk_products(a0, a1, 64, b0, half);
                 }
-                let s = sums.as_mut_ptr();
-                std::arch::asm!(
-                    "tilestored [{s0} + {st}*1], tmm0",
-                    "tilestored [{s1} + {st}*1], tmm1",
-                    "tilestored [{s2} + {st}*1], tmm2",
-                    "tilestored [{s3} + {st}*1], tmm3",
-                    s0 = in(reg) s,
-                    s1 = in(reg) s.add(16),
-                    s2 = in(reg) s.add(16 * NR),
-                    s3 = in(reg) s.add(16 * NR + 16),
-                    st = in(reg) NR * 4,
-                    options(nostack)
-                );
+                store_tiles(&mut sums);
                 store_sums(&sums, (n - i0).min(AMX_ROWS), w, pi, i0, store);
             }
         }

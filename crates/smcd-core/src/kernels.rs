@@ -537,20 +537,22 @@ impl<const K: usize> pulp::WithSimd for Panels<'_, K> {
 }
 
 /// Live columns ahead of the one being read whose panel piece [`panel_dot_par`] asks the
-/// cache for: the live columns are scattered 512-byte pieces, which the hardware
-/// prefetchers do not see coming.
-const PREFETCH_AHEAD: usize = 8;
+/// cache for: the live columns are scattered pieces (512 bytes in f32, 256 in bf16),
+/// which the hardware prefetchers do not see coming.
+pub(crate) const PREFETCH_AHEAD: usize = 8;
 
-/// Prefetch the panel piece of live column `live[l]` (if there is one) into L1.
+/// Prefetch into L1 the panel piece (`PANEL` values, f32 or bf16) of live column
+/// `live[l]`, if there is one.
 #[inline(always)]
-fn prefetch_column(panel: &[f32], live: &[u32], l: usize) {
+pub(crate) fn prefetch_column<T>(panel: &[T], live: &[u32], l: usize) {
     #[cfg(target_arch = "x86_64")]
     if let Some(&j) = live.get(l) {
         use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
         let piece = &panel[j as usize * PANEL..(j as usize + 1) * PANEL];
-        for line in piece.chunks_exact(16) {
+        let start = piece.as_ptr().cast::<i8>();
+        for offset in (0..std::mem::size_of_val(piece)).step_by(64) {
             // SAFETY: a prefetch reads nothing architecturally; the address is in `panel`.
-            unsafe { _mm_prefetch::<_MM_HINT_T0>(line.as_ptr().cast()) };
+            unsafe { _mm_prefetch::<_MM_HINT_T0>(start.wrapping_add(offset)) };
         }
     }
     #[cfg(not(target_arch = "x86_64"))]
@@ -1015,7 +1017,7 @@ mod tests {
             eprintln!("skipped: this CPU has no AVX-512F");
             return;
         }
-        let round = |v: f32| f32::from_bits(u32::from(bf16::to_bf16(v)) << 16);
+        let round = |v: f32| bf16::from_bf16(bf16::to_bf16(v));
         for (rows, cols) in [(300, 1000), (128, 64), (41, 7)] {
             let w: Vec<f32> = (0..rows * cols)
                 .map(|i| ((i * 37 % 101) as f32 - 50.0) / 70.0 + (i % 7) as f32 * 1e-3)

@@ -13,7 +13,7 @@
 
 use std::arch::x86_64::*;
 
-use crate::kernels::PANEL;
+use crate::kernels::{PANEL, PREFETCH_AHEAD, prefetch_column};
 
 /// Output units per panel (two vectors of 16 f32).
 pub(crate) const NR: usize = 32;
@@ -169,16 +169,7 @@ pub(crate) unsafe fn panel_pieces(
         let panel = &packed[(p0 + p) * cols * PANEL..(p0 + p + 1) * cols * PANEL];
         let mut acc = [_mm512_setzero_ps(); PANEL / 16];
         for (l, &j) in live.iter().enumerate() {
-            if let Some(&ahead) = live.get(l + 8) {
-                let at = panel[ahead as usize * PANEL..].as_ptr();
-                // SAFETY: a prefetch reads nothing architecturally; the address is a
-                // column piece of `panel` (columns are asserted below `cols`).
-                unsafe {
-                    for line in 0..PANEL / 32 {
-                        _mm_prefetch::<_MM_HINT_T0>(at.add(line * 32).cast());
-                    }
-                }
-            }
+            prefetch_column(panel, live, l + PREFETCH_AHEAD);
             let xj = _mm512_set1_ps(live_x[l]);
             let piece = panel[j as usize * PANEL..].as_ptr();
             for g in 0..PANEL / 32 {
@@ -686,6 +677,22 @@ unsafe fn chunk_products(
     }
 }
 
+/// Prefetch into L1 the panel chunk two after the one at `b0` (16 input pairs × [`NR`]
+/// units × 2 values: 2 KiB, 32 lines).
+///
+/// # Safety
+/// That chunk must be within the panels (the caller checks `c + 2 < chunks`).
+#[inline(always)]
+unsafe fn prefetch_chunk_after_next(b0: *const u16) {
+    // SAFETY: forwarded from the caller; a prefetch reads nothing architecturally.
+    unsafe {
+        let b2 = b0.add(2 * 16 * NR * 2);
+        for line in 0..32 {
+            _mm_prefetch::<_MM_HINT_T0>(b2.add(line * 32).cast());
+        }
+    }
+}
+
 /// The four sum tiles into `sums` (32 rows of [`NR`], row-major).
 ///
 /// # Safety
@@ -749,11 +756,11 @@ unsafe fn amx_layer(w: &PackedBf16, x: &[u16], n: usize, store: Store<'_>, split
                         // are 32 streams the prefetchers do not follow (28 -> 21 us a call
                         // of 128 rows × 1024 inputs × 41 outputs, in isolation).
                         if c + 2 < chunks {
-                            let (a2, b2) = (a0.add(64), b0.add(2 * 16 * NR * 2));
+                            let a2 = a0.add(64);
                             for r in 0..AMX_ROWS {
                                 _mm_prefetch::<_MM_HINT_T0>(a2.add(r * lda).cast());
-                                _mm_prefetch::<_MM_HINT_T0>(b2.add(r * 32).cast());
                             }
+                            prefetch_chunk_after_next(b0);
                         }
                         chunk_products(a0, a1, a_stride, b0, half);
                     }
@@ -826,10 +833,7 @@ pub(crate) unsafe fn amx_masked_layer(
                     let a1 = a0.add(16 * 32);
                     let b0 = panel.add(c * 16 * NR * 2);
                     if c + 2 < chunks {
-                        let b2 = b0.add(2 * 16 * NR * 2);
-                        for l in 0..32 {
-                            _mm_prefetch::<_MM_HINT_T0>(b2.add(l * 32).cast());
-                        }
+                        prefetch_chunk_after_next(b0);
                     }
                     chunk_products(a0, a1, 64, b0, half);
                 }

@@ -50,14 +50,96 @@ impl Estimates {
     }
 }
 
-/// `out[o] = Σ_n w_n preds[n][o]`, summed over particles in order.
-pub(super) fn weighted_prediction(preds: &[f32], weights: &[f64], n_out: usize, out: &mut [f32]) {
+/// Outputs per item of [`weighted_prediction`] on AVX-512: eight registers of f64 sums.
+#[cfg(target_arch = "x86_64")]
+const MIXTURE_ITEM: usize = 64;
+
+/// `out[o] = Σ_n w_n preds[n][o]`, summed over particles in order. On AVX-512 (for eight
+/// outputs or more), up to [`MIXTURE_ITEM`] outputs' sums run side by side, particle by
+/// particle, eight f64 lanes a register: one output's sum after the other is one chain of
+/// dependent additions (for 1000 particles of 41 outputs, 41 000 of them: 23 µs on the
+/// project's machine, against 5 µs side by side). Items of more outputs run in parallel when
+/// there are many products. Each output's additions (a product rounded to f64, then the
+/// sum), and so its value, are the same on every path, item and thread.
+pub(super) fn weighted_prediction(
+    threads: Threads<'_>,
+    preds: &[f32],
+    weights: &[f64],
+    n_out: usize,
+    out: &mut [f32],
+) {
+    #[cfg(target_arch = "x86_64")]
+    if n_out >= 8 && is_x86_feature_detected!("avx512f") {
+        let threads = threads.pool_only_if(weights.len() * n_out >= 1 << 17);
+        for_each_chunk_mut(
+            threads,
+            chunks_mut(&mut out[..n_out], MIXTURE_ITEM),
+            |i, out| {
+                let at = (preds, weights, n_out, i * MIXTURE_ITEM);
+                // SAFETY: the CPU has AVX-512F.
+                unsafe {
+                    match out.len().div_ceil(8) {
+                        1 => mixture_sums_avx512::<1>(at, out),
+                        2 => mixture_sums_avx512::<2>(at, out),
+                        3 => mixture_sums_avx512::<3>(at, out),
+                        4 => mixture_sums_avx512::<4>(at, out),
+                        5 => mixture_sums_avx512::<5>(at, out),
+                        6 => mixture_sums_avx512::<6>(at, out),
+                        7 => mixture_sums_avx512::<7>(at, out),
+                        _ => mixture_sums_avx512::<8>(at, out),
+                    }
+                }
+            },
+        );
+        return;
+    }
+    let _ = threads;
     for o in 0..n_out {
         let mut s = 0.0f64;
-        for (i, &w) in weights.iter().enumerate() {
-            s += w * f64::from(preds[i * n_out + o]);
+        for (row, &w) in preds.chunks_exact(n_out).zip(weights) {
+            s += w * f64::from(row[o]);
         }
         out[o] = s as f32;
+    }
+}
+
+/// One item of [`weighted_prediction`]: outputs `o0 .. o0 + out.len()` (at most `8 V`, more
+/// than `8 (V - 1)`) of `(preds, weights, n_out, o0)`, in `V` registers of sums, the last
+/// one's lanes past the item loaded as zeros.
+///
+/// # Safety
+/// The CPU must have AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn mixture_sums_avx512<const V: usize>(
+    (preds, weights, n_out, o0): (&[f32], &[f64], usize, usize),
+    out: &mut [f32],
+) {
+    use std::arch::x86_64::*;
+    let len = out.len();
+    assert!(len <= 8 * V && len > 8 * (V - 1) && o0 + len <= n_out);
+    assert!(preds.len() >= weights.len() * n_out);
+    let last = (1u16 << (len - 8 * (V - 1))) - 1;
+    let mut acc = [_mm512_setzero_pd(); V];
+    for (n, &w) in weights.iter().enumerate() {
+        let wv = _mm512_set1_pd(w);
+        // SAFETY: the row's outputs `o0 .. o0 + len` are within `preds` (asserted); the
+        // last register reads only its `len - 8 (V - 1)` lanes.
+        let row = unsafe { preds.as_ptr().add(n * n_out + o0) };
+        for (v, a) in acc.iter_mut().enumerate() {
+            let mask = if v + 1 == V { last } else { 0xFF };
+            let p = unsafe { _mm512_maskz_loadu_ps(mask, row.add(8 * v)) };
+            let p = _mm512_cvtps_pd(_mm512_castps512_ps256(p));
+            *a = _mm512_add_pd(*a, _mm512_mul_pd(wv, p));
+        }
+    }
+    let mut sums = [0.0f64; 64];
+    for (v, a) in acc.iter().enumerate() {
+        // SAFETY: 8 lanes at `8 v < 64`.
+        unsafe { _mm512_storeu_pd(sums.as_mut_ptr().add(8 * v), *a) };
+    }
+    for (o, &s) in out.iter_mut().zip(&sums) {
+        *o = s as f32;
     }
 }
 
@@ -183,5 +265,46 @@ pub(super) fn family_mask_mean(
             family_hi[j]
         };
         *o = ((family + first_half[j] + second_half[j]) as f32).clamp(0.0, 1.0);
+    }
+}
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::{Domain, Rng};
+
+    /// The mixture prediction against one output's sum after the other, in particle
+    /// order: the same bits for widths below, at and around the register and item widths
+    /// (and beyond one item, where items may run in parallel), and weights spanning many
+    /// magnitudes.
+    #[test]
+    fn mixture_prediction_matches_the_sums_in_particle_order() {
+        let mut rng = Rng::stream(4, Domain::User, 0, 0);
+        for n_out in [1, 2, 7, 8, 9, 16, 41, 63, 64, 65, 130] {
+            for n in [1, 37, 1000] {
+                let preds: Vec<f32> = (0..n * n_out).map(|_| rng.normal() as f32).collect();
+                let raw: Vec<f64> = (0..n).map(|_| (rng.normal() * 20.0).exp()).collect();
+                let total: f64 = raw.iter().sum();
+                let weights: Vec<f64> = raw.iter().map(|w| w / total).collect();
+                let want: Vec<f32> = (0..n_out)
+                    .map(|o| {
+                        let mut s = 0.0f64;
+                        for (i, &w) in weights.iter().enumerate() {
+                            s += w * f64::from(preds[i * n_out + o]);
+                        }
+                        s as f32
+                    })
+                    .collect();
+                for threads in [Threads::Seq, Threads::Pool] {
+                    let mut out = vec![f32::NAN; n_out];
+                    weighted_prediction(threads, &preds, &weights, n_out, &mut out);
+                    let (got, want): (Vec<u32>, Vec<u32>) = out
+                        .iter()
+                        .zip(&want)
+                        .map(|(a, b)| (a.to_bits(), b.to_bits()))
+                        .unzip();
+                    assert_eq!(got, want, "{n} particles, {n_out} outputs");
+                }
+            }
+        }
     }
 }

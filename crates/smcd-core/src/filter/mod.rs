@@ -75,7 +75,8 @@ struct StepBuffers {
     /// the masks it replaced.
     weighted: MaskSet,
     new_log_weights: Vec<f64>,
-    /// Every particle's prediction, `N × n_out` (of the last step or prediction).
+    /// Every particle's prediction, `N × n_out`, of the last prediction or step in
+    /// progress (a step's own are then swapped into the estimates).
     predictions: Vec<f32>,
     ancestors: Vec<usize>,
     flips: FlipLog,
@@ -564,7 +565,13 @@ impl SmcdFilter {
                 weighted_mask_mean(threads, &buf.weighted, &p.weights, d, &mut est.mmse);
             }
         }
-        weighted_prediction(&buf.predictions, &p.weights, n_out, &mut est.mixture);
+        weighted_prediction(
+            threads,
+            &buf.predictions,
+            &p.weights,
+            n_out,
+            &mut est.mixture,
+        );
     }
 
     /// Resample when the ESS is below `τN` (only the ancestors are drawn, see
@@ -585,9 +592,12 @@ impl SmcdFilter {
         self.estimates
             .step_weights
             .copy_from_slice(&self.particles.weights);
-        self.estimates
-            .step_predictions
-            .copy_from_slice(&self.step.predictions);
+        // The step's buffer is rewritten whole by the next step or prediction: a swap
+        // keeps these predictions without copying them (164 KB for 1000 × 41).
+        std::mem::swap(
+            &mut self.estimates.step_predictions,
+            &mut self.step.predictions,
+        );
         let ancestors = resampled.then_some(&self.step.ancestors[..]);
         self.particles.advance(&mut self.step.weighted, ancestors);
         resampled
@@ -611,6 +621,7 @@ impl SmcdFilter {
             PredictMode::Mixture => {
                 self.forward_particles_raw(x);
                 weighted_prediction(
+                    Threads::Pool,
                     &self.step.predictions,
                     &self.particles.weights,
                     model.n_out(),

@@ -545,18 +545,33 @@ pub(crate) const PREFETCH_AHEAD: usize = 8;
 /// `live[l]`, if there is one.
 #[inline(always)]
 pub(crate) fn prefetch_column<T>(panel: &[T], live: &[u32], l: usize) {
-    #[cfg(target_arch = "x86_64")]
     if let Some(&j) = live.get(l) {
+        prefetch_slice(&panel[j as usize * PANEL..(j as usize + 1) * PANEL]);
+    }
+}
+
+/// Mask rows ahead that [`prefetch_slice`] is asked for where rows are read in an order
+/// of their own (as many as the panel products' columns, [`PREFETCH_AHEAD`]).
+pub(crate) const MASK_AHEAD: usize = PREFETCH_AHEAD;
+
+/// Prefetch into L1 every cache line of `s` (a no-op off x86-64). For rows read in an
+/// order the hardware prefetchers cannot follow, such as the masks of a step's families
+/// or ancestors, after the prefix has streamed its weights through L2.
+#[inline(always)]
+pub(crate) fn prefetch_slice<T>(s: &[T]) {
+    #[cfg(target_arch = "x86_64")]
+    {
         use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
-        let piece = &panel[j as usize * PANEL..(j as usize + 1) * PANEL];
-        let start = piece.as_ptr().cast::<i8>();
-        for offset in (0..std::mem::size_of_val(piece)).step_by(64) {
-            // SAFETY: a prefetch reads nothing architecturally; the address is in `panel`.
-            unsafe { _mm_prefetch::<_MM_HINT_T0>(start.wrapping_add(offset)) };
+        // From the line of the first byte to the line of the last.
+        let lead = s.as_ptr() as usize & 63;
+        let first = s.as_ptr().cast::<i8>().wrapping_sub(lead);
+        for offset in (0..lead + std::mem::size_of_val(s)).step_by(64) {
+            // SAFETY: a prefetch reads nothing architecturally.
+            unsafe { _mm_prefetch::<_MM_HINT_T0>(first.wrapping_add(offset)) };
         }
     }
     #[cfg(not(target_arch = "x86_64"))]
-    let _ = (panel, live, l);
+    let _ = s;
 }
 
 /// `dst = lhs · rhs` as faer GEMMs over fixed blocks of `MATMUL_BLOCK` rows of `dst`,

@@ -13,6 +13,7 @@
 use std::arch::x86_64::*;
 
 use crate::kernels::bf16::{self, AMX_ROWS, NR, PackedBf16, panels};
+use crate::kernels::{MASK_AHEAD, prefetch_slice};
 use crate::mlp::MaskedMlp;
 
 use super::chunk::{BaseScratch, ChunkScratch};
@@ -219,10 +220,10 @@ impl Bf16Base {
                 .enumerate()
             {
                 if k < count {
-                    let words = masks(k);
-                    for (c, b) in row.iter_mut().enumerate() {
-                        *b = bits32(words, offset + c * 32);
+                    if k + MASK_AHEAD < count {
+                        prefetch_slice(masks(k + MASK_AHEAD));
                     }
+                    mask_chunks(masks(k), offset, row);
                 } else {
                     row.fill(0);
                 }
@@ -325,6 +326,26 @@ unsafe fn round_base_row(
     row[j..].fill(0);
 }
 
+/// `row[c]` = the 32 mask bits from bit `offset + 32 c` of `words` (zero past them), as
+/// [`bits32`] gives them; from a word boundary, each word's two halves in turn.
+fn mask_chunks(words: &[u64], offset: usize, row: &mut [u32]) {
+    if !offset.is_multiple_of(64) {
+        for (c, b) in row.iter_mut().enumerate() {
+            *b = bits32(words, offset + c * 32);
+        }
+        return;
+    }
+    let words = words.get(offset / 64..).unwrap_or(&[]);
+    let whole = (row.len() / 2).min(words.len());
+    for (pair, &w) in row.chunks_exact_mut(2).zip(&words[..whole]) {
+        pair[0] = w as u32;
+        pair[1] = (w >> 32) as u32;
+    }
+    for (c, b) in row.iter_mut().enumerate().skip(2 * whole) {
+        *b = bits32(words, c * 32);
+    }
+}
+
 /// The 32 mask bits from bit `start` on (zeros past the words' end).
 fn bits32(words: &[u64], start: usize) -> u32 {
     let (w, b) = (start / 64, start % 64);
@@ -422,6 +443,23 @@ mod tests {
                         "{n_out} outputs, set {k}, output {o}"
                     );
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn mask_chunks_are_bits32_at_each_chunk() {
+        let words = [
+            0x0123_4567_89AB_CDEFu64,
+            0xFEDC_BA98_7654_3210,
+            0xA5A5_0000_FFFF_5A5A,
+        ];
+        for offset in [0, 5, 32, 63, 64, 100, 128, 192, 256] {
+            for len in [0, 1, 2, 3, 6, 9] {
+                let mut row = vec![0xDEAD_BEEFu32; len];
+                mask_chunks(&words, offset, &mut row);
+                let want: Vec<u32> = (0..len).map(|c| bits32(&words, offset + 32 * c)).collect();
+                assert_eq!(row, want, "offset {offset}, {len} chunks");
             }
         }
     }

@@ -3,6 +3,7 @@
 //! for the MMSE mask of particles that share ancestors.
 
 use crate::engine::{CHUNK, ChunkMasks};
+use crate::kernels::{MASK_AHEAD, prefetch_slice};
 use crate::rng::{Domain, Rng, ln_unit, splitmix64};
 
 use super::particles::MaskSet;
@@ -160,7 +161,11 @@ impl<'a> StepChunk<'a, ()> {
         flips: ChunkFlips,
     ) -> Self {
         let first = flips.chunk as usize * CHUNK;
+        let count = masks.len() / flips.wp;
         for (k, words) in masks.chunks_exact_mut(flips.wp).enumerate() {
+            if k + MASK_AHEAD < count {
+                prefetch_slice(ancestors.particle(first + k + MASK_AHEAD));
+            }
             words.copy_from_slice(ancestors.particle(first + k));
         }
         StepChunk {

@@ -41,6 +41,44 @@ impl ObsNoise {
         log_weights: &[f64],
         new_log_weights: &mut [f64],
     ) -> Largest {
+        #[cfg(target_arch = "x86_64")]
+        if is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has AVX-512F.
+            return unsafe { self.score_chunk_avx512(z, preds, log_weights, new_log_weights) };
+        }
+        self.score_with(z, preds, log_weights, new_log_weights, squares)
+    }
+
+    /// [`ObsNoise::score_chunk`] with the squared errors summed by [`squares_avx512`].
+    ///
+    /// # Safety
+    /// The CPU must have AVX-512F.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn score_chunk_avx512(
+        &self,
+        z: &[f32],
+        preds: &[f32],
+        log_weights: &[f64],
+        new_log_weights: &mut [f64],
+    ) -> Largest {
+        self.score_with(z, preds, log_weights, new_log_weights, |z, y, iv| {
+            // SAFETY: this function runs only on AVX-512F.
+            unsafe { squares_avx512(z, y, iv) }
+        })
+    }
+
+    /// The scores, each particle's eight sums of squared errors (see [`squares`]) from
+    /// `eight`.
+    #[inline(always)]
+    fn score_with(
+        &self,
+        z: &[f32],
+        preds: &[f32],
+        log_weights: &[f64],
+        new_log_weights: &mut [f64],
+        eight: impl Fn(&[f32], &[f32], &[f64]) -> [f64; 8],
+    ) -> Largest {
         let mut m = Largest::NONE;
         let n_out = z.len();
         for (k, (y, o)) in preds
@@ -48,26 +86,7 @@ impl ObsNoise {
             .zip(new_log_weights.iter_mut())
             .enumerate()
         {
-            // Eight running sums (output `o` into sum `o % 8`, added in a fixed tree):
-            // one sum was a chain of dependent additions, 41 of them for the wide model's
-            // outputs. Up to two outputs the result is the single sum's.
-            let mut acc = [0.0f64; 8];
-            let (zs, ys, ivs) = (
-                z.chunks_exact(8),
-                y.chunks_exact(8),
-                self.inv_var.chunks_exact(8),
-            );
-            let tail = (zs.remainder(), ys.remainder(), ivs.remainder());
-            for ((zc, yc), ic) in zs.zip(ys).zip(ivs) {
-                for l in 0..8 {
-                    let e = f64::from(zc[l]) - f64::from(yc[l]);
-                    acc[l] += e * e * ic[l];
-                }
-            }
-            for (l, ((&zo, &yo), &iv)) in tail.0.iter().zip(tail.1).zip(tail.2).enumerate() {
-                let e = f64::from(zo) - f64::from(yo);
-                acc[l] += e * e * iv;
-            }
+            let acc = eight(z, y, &self.inv_var);
             let sq =
                 ((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7]));
             let ll = self.log_norm - 0.5 * sq;
@@ -80,6 +99,82 @@ impl ObsNoise {
         }
         m
     }
+}
+
+/// One particle's squared errors `(z_o - y_o)² / σ_o²` in eight running sums, output `o`
+/// into sum `o % 8` in increasing `o` (one sum was a chain of dependent additions, 41 of
+/// them for the wide model's outputs); the caller adds them in a fixed tree. Up to two
+/// outputs the result is the single sum's.
+#[inline(always)]
+fn squares(z: &[f32], y: &[f32], inv_var: &[f64]) -> [f64; 8] {
+    let mut acc = [0.0f64; 8];
+    let (zs, ys, ivs) = (
+        z.chunks_exact(8),
+        y.chunks_exact(8),
+        inv_var.chunks_exact(8),
+    );
+    let tail = (zs.remainder(), ys.remainder(), ivs.remainder());
+    for ((zc, yc), ic) in zs.zip(ys).zip(ivs) {
+        for l in 0..8 {
+            let e = f64::from(zc[l]) - f64::from(yc[l]);
+            acc[l] += e * e * ic[l];
+        }
+    }
+    for (l, ((&zo, &yo), &iv)) in tail.0.iter().zip(tail.1).zip(tail.2).enumerate() {
+        let e = f64::from(zo) - f64::from(yo);
+        acc[l] += e * e * iv;
+    }
+    acc
+}
+
+/// [`squares`] in one AVX-512 register of eight f64 sums, the same operations lane by lane
+/// (so the same bits): the last block's missing lanes load zeros, and adding `+0` to a
+/// sum of squares (never `-0`) leaves it as it is. The portable loop, compiled for the
+/// baseline CPU, took 44 µs of a 1000-particle step of 41 outputs.
+///
+/// # Safety
+/// The CPU must have AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn squares_avx512(z: &[f32], y: &[f32], inv_var: &[f64]) -> [f64; 8] {
+    use std::arch::x86_64::*;
+    let n = z.len();
+    assert!(y.len() == n && inv_var.len() == n);
+    let mut acc = _mm512_setzero_pd();
+    let mut o = 0;
+    while o < n {
+        let lanes = (n - o).min(8);
+        let mask = ((1u16 << lanes) - 1) as u8;
+        // SAFETY: `lanes` values from `o`, within the three slices (asserted).
+        let (zv, yv, iv) = unsafe {
+            (
+                _mm512_cvtps_pd(masked_f32x8(mask, z.as_ptr().add(o))),
+                _mm512_cvtps_pd(masked_f32x8(mask, y.as_ptr().add(o))),
+                _mm512_maskz_loadu_pd(mask, inv_var.as_ptr().add(o)),
+            )
+        };
+        let e = _mm512_sub_pd(zv, yv);
+        acc = _mm512_add_pd(acc, _mm512_mul_pd(_mm512_mul_pd(e, e), iv));
+        o += 8;
+    }
+    let mut out = [0.0f64; 8];
+    // SAFETY: eight lanes into `out`.
+    unsafe { _mm512_storeu_pd(out.as_mut_ptr(), acc) };
+    out
+}
+
+/// Up to eight f32 from `p` under `mask` (zeros elsewhere), in a 256-bit register.
+///
+/// # Safety
+/// The CPU must have AVX-512F; the masked lanes must be readable.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn masked_f32x8(mask: u8, p: *const f32) -> std::arch::x86_64::__m256 {
+    use std::arch::x86_64::*;
+    // SAFETY: forwarded from the caller; masked-off lanes are not read.
+    unsafe { _mm512_castps512_ps256(_mm512_maskz_loadu_ps(u16::from(mask), p)) }
 }
 
 /// The largest log-likelihood and new log-weight of some particles.
@@ -162,6 +257,31 @@ mod tests {
 
     /// The eight-sum log-likelihood against the Gaussian's log density summed naively, for
     /// output counts on each side of eight; a NaN prediction scores `-∞`.
+    #[test]
+    fn avx512_squares_are_the_portable_ones_bit_for_bit() {
+        #[cfg(target_arch = "x86_64")]
+        if is_x86_feature_detected!("avx512f") {
+            let mut rng = Rng::from_seed(6);
+            for n_out in [1, 2, 3, 7, 8, 9, 15, 16, 17, 41, 64, 100] {
+                let iv: Vec<f64> = (0..n_out).map(|_| 1.0 / (0.01 + rng.uniform())).collect();
+                for case in 0..20 {
+                    let z: Vec<f32> = (0..n_out).map(|_| rng.normal() as f32).collect();
+                    let mut y: Vec<f32> = (0..n_out).map(|_| (rng.normal() * 3.0) as f32).collect();
+                    if case == 1 {
+                        y[n_out - 1] = f32::NAN;
+                    }
+                    if case == 2 {
+                        y[0] = f32::INFINITY;
+                    }
+                    let want = squares(&z, &y, &iv).map(f64::to_bits);
+                    // SAFETY: checked above.
+                    let got = unsafe { squares_avx512(&z, &y, &iv) }.map(f64::to_bits);
+                    assert_eq!(got, want, "{n_out} outputs, case {case}");
+                }
+            }
+        }
+    }
+
     #[test]
     fn scores_match_the_naive_log_density() {
         let mut rng = Rng::from_seed(5);

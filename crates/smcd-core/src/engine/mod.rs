@@ -48,6 +48,14 @@ use gemm::{ActiveColumns, later_layers};
 use prefix::Prefix;
 use tables::Tables;
 
+/// The most outputs whose f32 base (when the first mask feeds the output) is a table
+/// look-up or folded dot products; past it, the active-column GEMM. For the quadruped's
+/// 41 outputs over 1024 units the 8-bit table is 5.4 MB and the 4-bit one 672 KB (256
+/// look-ups of 41 values a set): wide/last in f32 (562 families a step, 2 threads) took
+/// 360–390 µs for the families' bases on it, plus 35 µs to build it, against 253 µs as
+/// the GEMM.
+const TABLE_MAX_OUTPUTS: usize = 16;
+
 /// How [`Engine::evaluate_chunk`] evaluates the particles at the current input.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) enum Evaluation {
@@ -87,7 +95,8 @@ enum BasePath {
     FoldedDots,
     /// The output of a few outputs, by AVX-512 masked sums of the folded rows.
     MaskedSums,
-    /// Layer `k0 + 1`'s pre-activation without bias, by the active-column GEMM.
+    /// Layer `k0 + 1`'s pre-activation without bias (with it, for a wide output), by the
+    /// active-column GEMM.
     ActiveGemm,
     /// Layer `k0 + 1`'s pre-activation (without bias, or the output with its bias) as one
     /// bf16 product per chunk ([`Precision::Bf16`]).
@@ -170,13 +179,14 @@ impl Engine {
             prefix: Prefix::new(model, k0, precision == Precision::Bf16 && !summed),
             fold: vec![0.0; width],
             active: Vec::with_capacity(width),
-            // A masked sum needs no tables (nor their 4-bit room: 512 KiB for 2 × 1024).
-            tables: if base_is_output && !summed {
+            // A masked sum needs no tables (nor their 4-bit room: 512 KiB for 2 × 1024),
+            // nor does a wide output, whose base is a GEMM.
+            tables: if base_is_output && !summed && rows <= TABLE_MAX_OUTPUTS {
                 Tables::new(width, rows)
             } else {
                 Tables::none()
             },
-            active_columns: if base_is_output {
+            active_columns: if base_is_output && rows <= TABLE_MAX_OUTPUTS {
                 ActiveColumns::none()
             } else {
                 ActiveColumns::new(rows, width)
@@ -256,7 +266,7 @@ impl Engine {
         let fixed = None;
         self.base_path = if let Some(path) = fixed {
             path
-        } else if !self.base_is_output {
+        } else if !self.base_is_output || self.base_rows > TABLE_MAX_OUTPUTS {
             self.active_columns.prepare(
                 &self.next_columns,
                 &self.fold,
@@ -426,16 +436,25 @@ impl Engine {
                     m.eval(next, masks, count, dst);
                 }
             }
-            BasePath::ActiveGemm => self.active_columns.eval(
-                &self.first,
-                &self.active,
-                self.base_rows,
-                masks,
-                count,
-                dst,
-                parts.gathered,
-                parts.unpacked,
-            ),
+            BasePath::ActiveGemm => {
+                self.active_columns.eval(
+                    &self.first,
+                    &self.active,
+                    self.base_rows,
+                    masks,
+                    count,
+                    dst,
+                    parts.gathered,
+                    parts.unpacked,
+                );
+                if self.base_is_output {
+                    for y in dst[..self.base_rows * count].chunks_exact_mut(self.base_rows) {
+                        for (v, &b) in y.iter_mut().zip(&next.bias) {
+                            *v += b;
+                        }
+                    }
+                }
+            }
             BasePath::Bf16Product =>
             {
                 #[cfg(target_arch = "x86_64")]

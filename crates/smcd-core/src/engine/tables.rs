@@ -12,8 +12,8 @@ const TABLE_MIN_SETS: usize = 32;
 const TABLE_8_BIT_SETS: usize = 256;
 
 /// The largest table built (bytes): a table that leaves a core's cache is read at memory
-/// latency, and a wide output (the quadruped model's 41) makes the 8-bit table of 1024
-/// units 5.4 MB; such a layer takes 4-bit groups, or dot products when even those miss.
+/// latency; a layer whose 8-bit table would be larger takes 4-bit groups, or dot products
+/// when even those miss. (Outputs past the engine's `TABLE_MAX_OUTPUTS` take a GEMM.)
 const TABLE_MAX_BYTES: usize = 1 << 20;
 
 /// Groups of mask bits per parallel item of the table build.
@@ -182,16 +182,9 @@ impl Tables {
                 }
             } else {
                 #[cfg(target_arch = "x86_64")]
-                if n <= 64 && is_x86_feature_detected!("avx512f") {
+                if n <= 16 && is_x86_feature_detected!("avx512f") {
                     // SAFETY: the CPU has AVX-512F; `entry` gives `n` values per group.
-                    unsafe {
-                        match n.div_ceil(16) {
-                            1 => wide_sums_avx512::<1>(&entry, groups, &out.bias, y),
-                            2 => wide_sums_avx512::<2>(&entry, groups, &out.bias, y),
-                            3 => wide_sums_avx512::<3>(&entry, groups, &out.bias, y),
-                            _ => wide_sums_avx512::<4>(&entry, groups, &out.bias, y),
-                        }
-                    }
+                    unsafe { wide_sums_avx512(&entry, groups, &out.bias, y) };
                     continue;
                 }
                 y.copy_from_slice(&out.bias);
@@ -206,19 +199,18 @@ impl Tables {
 }
 
 /// One set's output from the table's entries (`entry(g)`: group `g`'s `n` sums) for
-/// 9 to 64 outputs, in `R` AVX-512 registers of 16 outputs (the last one's lanes past
-/// `n` loaded as zeros and never stored), as four partial sums over the groups in turn
-/// (group `g` into sum `g % 4`, the last `groups % 4` into the first), added as the
-/// narrow path adds them: `bias + ((s0 + s1) + (s2 + s3))`. The portable loop (one
-/// running sum in memory, built for the baseline CPU) took 1.4 µs a set for 41 outputs
-/// over 256 groups.
+/// 9 to 16 outputs, in one AVX-512 register (lanes past `n` loaded as zeros and never
+/// stored), as four partial sums over the groups in turn (group `g` into sum `g % 4`,
+/// the last `groups % 4` into the first), added as the narrow path adds them:
+/// `bias + ((s0 + s1) + (s2 + s3))`. The portable loop kept one running sum in memory,
+/// built for the baseline CPU.
 ///
 /// # Safety
-/// The CPU must have AVX-512F; `16 (R - 1) < y.len() ≤ 16 R`, and every `entry(g)` and
-/// `bias` hold at least `y.len()` values.
+/// The CPU must have AVX-512F; `8 < y.len() ≤ 16`, and every `entry(g)` and `bias` hold
+/// at least `y.len()` values.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn wide_sums_avx512<'e, const R: usize>(
+unsafe fn wide_sums_avx512<'e>(
     entry: &impl Fn(usize) -> &'e [f32],
     groups: usize,
     bias: &[f32],
@@ -226,38 +218,24 @@ unsafe fn wide_sums_avx512<'e, const R: usize>(
 ) {
     use std::arch::x86_64::*;
     let n = y.len();
-    assert!(n > 16 * (R - 1) && n <= 16 * R && bias.len() >= n);
-    let last = (((1u32 << (n - 16 * (R - 1))) - 1) & 0xFFFF) as u16;
-    let mask = |r: usize| if r + 1 == R { last } else { 0xFFFF };
-    let mut acc = [[_mm512_setzero_ps(); R]; 4];
-    // SAFETY (the loads below): `entry(g)` holds `n` values; masked-off lanes are not read.
-    let add = |a: &mut [__m512; R], e: &[f32]| {
+    assert!(n <= 16 && bias.len() >= n);
+    let mask = ((1u32 << n) - 1) as u16;
+    // SAFETY (each load): `n` values from the slice's start; masked-off lanes are not read.
+    let load = |e: &[f32]| {
         debug_assert!(e.len() >= n);
-        for (r, v) in a.iter_mut().enumerate() {
-            *v = _mm512_add_ps(*v, unsafe {
-                _mm512_maskz_loadu_ps(mask(r), e.as_ptr().add(16 * r))
-            });
-        }
+        unsafe { _mm512_maskz_loadu_ps(mask, e.as_ptr()) }
     };
+    let mut acc = [_mm512_setzero_ps(); 4];
     let full = groups / 4 * 4;
     for g in (0..full).step_by(4) {
         for (u, a) in acc.iter_mut().enumerate() {
-            add(a, entry(g + u));
+            *a = _mm512_add_ps(*a, load(entry(g + u)));
         }
     }
     for g in full..groups {
-        add(&mut acc[0], entry(g));
+        acc[0] = _mm512_add_ps(acc[0], load(entry(g)));
     }
-    for r in 0..R {
-        // SAFETY: `bias` holds `n` values (asserted); masked-off lanes are not read.
-        let b = unsafe { _mm512_maskz_loadu_ps(mask(r), bias.as_ptr().add(16 * r)) };
-        let sum = _mm512_add_ps(
-            _mm512_add_ps(acc[0][r], acc[1][r]),
-            _mm512_add_ps(acc[2][r], acc[3][r]),
-        );
-        // SAFETY: the lanes below `n` of register `r` are within `y`.
-        unsafe {
-            _mm512_mask_storeu_ps(y.as_mut_ptr().add(16 * r), mask(r), _mm512_add_ps(b, sum))
-        };
-    }
+    let sum = _mm512_add_ps(_mm512_add_ps(acc[0], acc[1]), _mm512_add_ps(acc[2], acc[3]));
+    // SAFETY: the lanes below `n` are within `y`.
+    unsafe { _mm512_mask_storeu_ps(y.as_mut_ptr(), mask, _mm512_add_ps(load(bias), sum)) };
 }

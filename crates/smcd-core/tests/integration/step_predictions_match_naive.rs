@@ -91,12 +91,13 @@ fn high_flip_probability_takes_the_direct_path() {
 }
 
 #[test]
-fn wide_output_layers_keep_their_tables_in_cache() {
-    // 300 distinct masks each step (q = 0.3 takes the direct path) would take the 8-bit
-    // table; with 41 outputs over 1024 units it would be 5.4 MB, so the 4-bit one
-    // (672 KB) is built instead; with 80 outputs even that exceeds 1 MiB and the output
-    // comes from dot products with the folded rows.
+fn wide_output_layers_take_the_active_gemm() {
+    // 300 distinct masks each step (q = 0.3 takes the direct path): 41 and 80 outputs
+    // over 1024 units (whose tables would be 5.4 MB in 8 bits, 672 KB and 1.3 MB in 4)
+    // take the active-column GEMM, bias added; 16 over 1024 the 4-bit table (256 KB;
+    // the 8-bit one would be 2 MB).
     check(&[49, 1024, 41], MaskSpec::Last, 0.3, 300, 6);
+    check(&[8, 1024, 16], MaskSpec::Last, 0.3, 300, 19);
     check(&[8, 1024, 80], MaskSpec::Last, 0.3, 300, 7);
     // Shared ancestors with wide inputs and outputs.
     let fams = check(&[49, 256, 256, 41], MaskSpec::Last, 0.01, 400, 8);
@@ -106,8 +107,9 @@ fn wide_output_layers_keep_their_tables_in_cache() {
 /// Output widths on each side of the engine's thresholds, with shared ancestors: up to
 /// four outputs take the masked sums (here over 100 units, not a whole number of mask
 /// words, and over one word) and the 4-wide corrections; six take the tables and the
-/// 8-wide corrections; 9, 17, 33 and 49 outputs are the fewest of the 16-, 32-, 48- and
-/// 64-wide ones, 64 the most, and 65 takes the unpadded columns.
+/// 8-wide corrections, 9 and 16 the tables in one AVX-512 register; 9, 17, 33 and 49
+/// outputs are the fewest of the 16-, 32-, 48- and 64-wide corrections, 64 the most, and
+/// 65 takes the unpadded columns; from 17 on, the base is the active-column GEMM.
 #[test]
 fn small_output_widths_with_shared_ancestors() {
     for (widths, seed) in [
@@ -115,6 +117,7 @@ fn small_output_widths_with_shared_ancestors() {
         (&[2, 64, 1][..], 10),
         (&[3, 130, 130, 6][..], 11),
         (&[5, 96, 9][..], 12),
+        (&[5, 96, 16][..], 18),
         (&[5, 96, 17][..], 13),
         (&[5, 96, 33][..], 14),
         (&[5, 96, 49][..], 15),

@@ -6,7 +6,8 @@
 # JAX (and numpy/PyTorch where they run), with the ESS and distinct ancestors the filter
 # met; one planning call against plan_peer.py; memory at N=5000; the 1 kHz control-loop
 # budget (d=512, N=100, one thread); training throughput against train_peer.py; and the
-# step from Python. Medians of 30 steps; repeat the script to see the machine's noise.
+# step from Python. Medians of 30 steps (smcd's back to back, as the peers time theirs; the
+# step after a Jacobian is reported beside them); repeat the script to see the noise.
 #
 #   bench/compare.sh                    # PEERS_PY: python with numpy+jax (default ~/.venvs/peers)
 #                                       # TORCH_PY: python with torch (default .venv)
@@ -42,7 +43,8 @@ peers = dict(p.split("=") for p in sys.argv[3:] if not p.endswith("="))
 s = smcd["median_step_ms"]
 ratios = "  ".join(f"{k} {float(v):.2f} ms ({float(v) / s:.1f}x)" for k, v in peers.items())
 print(f"  {label:<22} ESS {smcd['ess_median']:7.1f}  ancestors {smcd['distinct_ancestors_median']:5.0f}"
-      f"  smcd {s:8.3f} ms  jacobian {smcd['median_jacobian_ms']:.4f} ms"
+      f"  smcd {s:8.3f} ms  after a jacobian {smcd['median_step_after_jacobian_ms']:.3f} ms"
+      f"  jacobian {smcd['median_jacobian_ms']:.4f} ms"
       f"  gemm-only {smcd['gemm_only_ms']:.3f} ms  {ratios}")
 PY
 }

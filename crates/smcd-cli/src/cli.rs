@@ -296,7 +296,9 @@ pub struct BenchArgs {
     /// activation indices (`0`); the peers know `all` and `last`.
     #[arg(long, default_value_t = MaskSpec::All)]
     pub masked: MaskSpec,
-    /// Timed steps (after 3 warm-up steps); the median is reported.
+    /// Timed steps (after 3 warm-up steps), back to back as the peers time theirs; then the
+    /// same steps again, each followed by the Jacobian under the MMSE mask (the Jacobian
+    /// and the step after one are timed there). Medians are reported.
     #[arg(long, default_value_t = 30)]
     pub steps: usize,
     /// Worker threads (default: every core). With one or two, the steps are driven from

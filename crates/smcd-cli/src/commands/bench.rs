@@ -217,7 +217,11 @@ fn masked_name(model: &MaskedMlp) -> String {
 struct Timings {
     /// Peak resident memory after the filter steps, before the GEMM-only buffers exist.
     filter_peak_rss_mib: Option<f64>,
+    /// The steps back to back, as the peers time theirs.
     step_ms: f64,
+    /// The same steps, each after the previous step's Jacobian (whose weight reads leave
+    /// little of the step's data in the caches).
+    step_after_jacobian_ms: f64,
     jacobian_ms: f64,
     step_plus_jacobian_ms: f64,
     gemm_ms: f64,
@@ -239,31 +243,47 @@ fn measure(args: &BenchArgs, workload: Workload, threads: usize) -> Result<Timin
         ..Default::default()
     };
     let model = Arc::new(workload.model);
-    let mut filter = SmcdFilter::new(Arc::clone(&model), config)?;
     let total = args.steps + WARM_UP_STEPS;
-    let mut step_t = Vec::with_capacity(args.steps);
-    let mut jac_t = Vec::with_capacity(args.steps);
-    let mut both_t = Vec::with_capacity(args.steps);
-    let mut ess = Vec::with_capacity(args.steps);
-    let mut ancestors = Vec::with_capacity(args.steps);
+    let (mut step_t, mut jac_t, mut both_t) = (Vec::new(), Vec::new(), Vec::new());
+    let mut after_jac_t = Vec::new();
+    let (mut ess, mut ancestors) = (Vec::new(), Vec::new());
     let mut jac = vec![0.0f32; n_out * n_in];
+    let obs = |i: usize| {
+        (
+            &workload.x[i * n_in..(i + 1) * n_in],
+            &workload.y[i * n_out..(i + 1) * n_out],
+        )
+    };
+    // The steps back to back, as the peers time theirs.
+    let mut filter = SmcdFilter::new(Arc::clone(&model), config.clone())?;
     for i in 0..total.min(workload.rows) {
-        let x = &workload.x[i * n_in..(i + 1) * n_in];
-        let z = &workload.y[i * n_out..(i + 1) * n_out];
+        let (x, z) = obs(i);
         let t0 = Instant::now();
         let report = filter.step(x, z)?;
-        let t1 = Instant::now();
-        filter.jacobian_into(x, &mut jac)?;
-        let t2 = Instant::now();
         if i >= WARM_UP_STEPS {
-            step_t.push((t1 - t0).as_secs_f64() * 1e3);
-            jac_t.push((t2 - t1).as_secs_f64() * 1e3);
-            both_t.push((t2 - t0).as_secs_f64() * 1e3);
+            step_t.push(t0.elapsed().as_secs_f64() * 1e3);
             ess.push(report.ess);
             ancestors.push(filter.n_families() as f64);
         }
     }
     let filter_peak_rss_mib = peak_rss_mib();
+    // Again from the start (the same steps: the filter is deterministic), each followed
+    // by the Jacobian under the MMSE mask, as a control loop asks for them.
+    drop(filter);
+    let mut filter = SmcdFilter::new(Arc::clone(&model), config)?;
+    for i in 0..total.min(workload.rows) {
+        let (x, z) = obs(i);
+        let t0 = Instant::now();
+        filter.step(x, z)?;
+        let t1 = Instant::now();
+        filter.jacobian_into(x, &mut jac)?;
+        let t2 = Instant::now();
+        if i >= WARM_UP_STEPS {
+            after_jac_t.push((t1 - t0).as_secs_f64() * 1e3);
+            jac_t.push((t2 - t1).as_secs_f64() * 1e3);
+            both_t.push((t2 - t0).as_secs_f64() * 1e3);
+        }
+    }
     // The dense products a masked implementation multiplies per particle, at the model's
     // shapes: every layer after the first masked activation (the layers before it see
     // one shared input).
@@ -301,6 +321,7 @@ fn measure(args: &BenchArgs, workload: Workload, threads: usize) -> Result<Timin
     Ok(Timings {
         filter_peak_rss_mib,
         step_ms: median(&mut step_t),
+        step_after_jacobian_ms: median(&mut after_jac_t),
         jacobian_ms: median(&mut jac_t),
         step_plus_jacobian_ms: median(&mut both_t),
         gemm_ms: median(&mut gemm_t),
@@ -456,6 +477,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         "threads": threads,
         "steps": args.steps,
         "median_step_ms": t.step_ms,
+        "median_step_after_jacobian_ms": t.step_after_jacobian_ms,
         "particle_steps_per_s": args.particles as f64 / (t.step_ms * 1e-3),
         "ess_median": t.ess_median,
         "distinct_ancestors_median": t.distinct_ancestors_median,
@@ -487,6 +509,10 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     println!(
         "  median ESS before resampling {:>7.1}   distinct ancestors after {:>6.0}",
         t.ess_median, t.distinct_ancestors_median
+    );
+    println!(
+        "  median step after a Jacobian {:>7.3} ms  (each after the last one's Jacobian)",
+        t.step_after_jacobian_ms
     );
     println!("  median Jacobian (MMSE)    {:>10.4} ms", t.jacobian_ms);
     println!(

@@ -159,7 +159,13 @@ fn a_workload_runs_and_reports_what_the_filter_met() {
     assert!((1.0..=64.0).contains(&ess), "ESS {ess}");
     let ancestors = v["distinct_ancestors_median"].as_f64().unwrap();
     assert!((1.0..=64.0).contains(&ancestors), "ancestors {ancestors}");
-    for key in ["median_step_ms", "median_jacobian_ms", "gemm_only_ms"] {
+    for key in [
+        "median_step_ms",
+        "median_step_after_jacobian_ms",
+        "median_jacobian_ms",
+        "median_step_plus_jacobian_ms",
+        "gemm_only_ms",
+    ] {
         assert!(v[key].as_f64().unwrap() > 0.0, "{key} = {}", v[key]);
     }
 }

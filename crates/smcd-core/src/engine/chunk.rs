@@ -1,6 +1,8 @@
 //! A chunk of particles as the engine sees it: its masks, and its per-thread scratch.
 
 use crate::kernels::grow;
+
+use super::corrections::FlipOrder;
 use crate::mlp::MaskedMlp;
 
 /// Particles per work unit. Fixed, so that the particle batches handed to the matrix
@@ -39,6 +41,8 @@ pub(crate) struct ChunkScratch {
     pub(crate) bf_out: Vec<f32>,
     /// The bf16 base's rows.
     pub(crate) bf_base: BaseScratch,
+    /// The flips of a chunk whose corrections go in unit order.
+    pub(crate) flip_order: FlipOrder,
 }
 
 /// Scratch of the bf16 base (`Bf16Base::eval`): the chunk's input rows and output sums.
@@ -88,5 +92,6 @@ impl ChunkScratch {
         grow(&mut self.act, mw * count);
         grow(&mut self.act_next, mw * count);
         grow(&mut self.unpacked, mw);
+        self.flip_order.ensure(mw);
     }
 }

@@ -64,9 +64,16 @@ impl Corrections {
     }
 
     /// Run `chunk`'s transition, correcting each particle's base (column `k` of `bases`,
-    /// `terms.rows` each) at every flip.
+    /// `terms.rows` each) at every flip (`order`: scratch for a layer of more than 64
+    /// outputs, see [`apply_by_unit`]).
     #[inline(always)]
-    pub(super) fn apply(&self, terms: Terms<'_>, chunk: &mut impl ChunkMasks, bases: &mut [f32]) {
+    pub(super) fn apply(
+        &self,
+        terms: Terms<'_>,
+        chunk: &mut impl ChunkMasks,
+        bases: &mut [f32],
+        order: &mut FlipOrder,
+    ) {
         with_simd(
             #[inline(always)]
             || match &self.padded {
@@ -76,15 +83,7 @@ impl Corrections {
                 Padded::L32(c) => apply_in_registers(c, terms, chunk, bases),
                 Padded::L48(c) => apply_in_registers(c, terms, chunk, bases),
                 Padded::L64(c) => apply_in_registers(c, terms, chunk, bases),
-                Padded::None => {
-                    let rows = terms.rows;
-                    chunk.transition(
-                        #[inline(always)]
-                        |k, pos, on| {
-                            correct(terms, &mut bases[k * rows..(k + 1) * rows], pos, on);
-                        },
-                    );
-                }
+                Padded::None => apply_by_unit(terms, chunk, bases, order),
             },
         );
     }
@@ -125,6 +124,107 @@ fn apply_in_registers<const L: usize>(
         },
     );
     add(bases, cur, &mut acc);
+}
+
+/// Flips collected by [`apply_by_unit`] before they are applied.
+const FLIP_BATCH: usize = 4096;
+
+/// Scratch of [`apply_by_unit`]: a batch of flips as drawn and in unit order, and the
+/// units' counts.
+#[derive(Debug, Default)]
+pub(crate) struct FlipOrder {
+    drawn: Vec<u64>,
+    sorted: Vec<u64>,
+    counts: Vec<u32>,
+}
+
+impl FlipOrder {
+    /// Room for a batch over a layer of up to `width` units (a no-op once there is).
+    pub(crate) fn ensure(&mut self, width: usize) {
+        if self.drawn.capacity() < FLIP_BATCH {
+            self.drawn.reserve_exact(FLIP_BATCH);
+        }
+        if self.sorted.len() < FLIP_BATCH {
+            self.sorted.resize(FLIP_BATCH, 0);
+        }
+        if self.counts.len() < width + 1 {
+            self.counts.resize(width + 1, 0);
+        }
+    }
+}
+
+/// [`Corrections::apply`] for a layer of more than 64 outputs (a hidden layer of 1024,
+/// say, whose 4 KiB columns do not stay in cache): the chunk's flips are drawn first,
+/// those at active units kept (an inactive unit's `fold_j` is zero), and applied in
+/// increasing unit (by a counting sort, a batch at a time), so that a column read for one
+/// particle serves the chunk's other flips of that unit; each particle's corrections
+/// keep their increasing order, so its sums are the same.
+#[inline(always)]
+fn apply_by_unit(
+    terms: Terms<'_>,
+    chunk: &mut impl ChunkMasks,
+    bases: &mut [f32],
+    order: &mut FlipOrder,
+) {
+    let FlipOrder {
+        drawn,
+        sorted,
+        counts,
+    } = order;
+    drawn.clear();
+    chunk.transition(
+        #[inline(always)]
+        |k, pos, on| {
+            let Some((j, f)) = flip_term(terms, pos, on) else {
+                return;
+            };
+            if f == 0.0 {
+                return;
+            }
+            if drawn.len() == FLIP_BATCH {
+                apply_batch(terms, drawn, sorted, counts, bases);
+            }
+            drawn.push((j as u64) << 32 | (k as u64) << 1 | u64::from(on));
+        },
+    );
+    apply_batch(terms, drawn, sorted, counts, bases);
+}
+
+/// The flips in `drawn` (`unit << 32 | particle << 1 | on`, in drawing order) applied in
+/// increasing unit, then `drawn` emptied.
+#[inline(always)]
+fn apply_batch(
+    terms: Terms<'_>,
+    drawn: &mut Vec<u64>,
+    sorted: &mut [u64],
+    counts: &mut [u32],
+    bases: &mut [f32],
+) {
+    let width = terms.first.width;
+    let counts = &mut counts[..width + 1];
+    counts.fill(0);
+    for &e in drawn.iter() {
+        counts[(e >> 32) as usize + 1] += 1;
+    }
+    for j in 0..width {
+        counts[j + 1] += counts[j];
+    }
+    for &e in drawn.iter() {
+        let slot = &mut counts[(e >> 32) as usize];
+        sorted[*slot as usize] = e;
+        *slot += 1;
+    }
+    let rows = terms.rows;
+    for &e in &sorted[..drawn.len()] {
+        let (j, k, on) = ((e >> 32) as usize, (e as u32 >> 1) as usize, e & 1 == 1);
+        correct(
+            terms,
+            &mut bases[k * rows..(k + 1) * rows],
+            terms.first.offset + j,
+            on,
+        );
+    }
+    drawn.clear();
 }
 
 /// Add to a base column the effect of mask bit `pos` having just flipped to `on`:

@@ -322,6 +322,7 @@ impl Engine {
                 // Each particle starts from its family's base (its ancestor's mask, which
                 // it shares before the flips) and is corrected at every flip.
                 let rows = self.base_rows;
+                let order = &mut s.flip_order;
                 let bases: &mut [f32] = if self.base_is_output {
                     preds
                 } else {
@@ -339,7 +340,7 @@ impl Engine {
                     rows,
                 };
                 if C::MOVES {
-                    self.corrections.apply(terms, &mut chunk, bases);
+                    self.corrections.apply(terms, &mut chunk, bases, order);
                 }
                 if !self.base_is_output {
                     self.later_layers(model, |k| chunk.mask(k), count, preds, s);

@@ -5,8 +5,12 @@ use faer::{Accum, MatMut, MatRef, Par};
 
 use crate::kernels::{bias_relu_mask, dot, gemm, grow, unpack_bits};
 use crate::mlp::{Activation, MaskEntry, MaskedMlp};
+use crate::team::{Threads, chunks_mut, for_each_chunk_mut};
 
 use super::chunk::ChunkScratch;
+
+/// Active columns scaled per parallel item of [`ActiveColumns::prepare`].
+const COLUMNS_PER_ITEM: usize = 64;
 
 /// The columns of the layer after the first mask where the shared activation is not zero,
 /// scaled by it.
@@ -31,16 +35,30 @@ impl ActiveColumns {
         }
     }
 
-    /// Scale the active columns (`columns`, column `j` contiguous, `rows` each) by `fold`.
-    pub(super) fn prepare(&mut self, columns: &[f32], fold: &[f32], active: &[u32], rows: usize) {
+    /// Scale the active columns (`columns`, column `j` contiguous, `rows` each) by `fold`,
+    /// [`COLUMNS_PER_ITEM`] a parallel item when there are many (1024 × 512 of them, 2 MB
+    /// written, took 190 µs on one thread).
+    pub(super) fn prepare(
+        &mut self,
+        columns: &[f32],
+        fold: &[f32],
+        active: &[u32],
+        rows: usize,
+        threads: Threads<'_>,
+    ) {
         let n = rows;
-        for (c, &j) in active.iter().enumerate() {
-            let f = fold[j as usize];
-            let src = &columns[j as usize * n..(j as usize + 1) * n];
-            for (d, &w) in self.columns[c * n..(c + 1) * n].iter_mut().zip(src) {
-                *d = w * f;
+        let threads = threads.pool_only_if(active.len() * n >= 1 << 18);
+        let dst = chunks_mut(&mut self.columns[..active.len() * n], COLUMNS_PER_ITEM * n);
+        for_each_chunk_mut(threads, dst, |item, dst| {
+            let first = item * COLUMNS_PER_ITEM;
+            for (d, &j) in dst.chunks_exact_mut(n).zip(&active[first..]) {
+                let f = fold[j as usize];
+                let src = &columns[j as usize * n..(j as usize + 1) * n];
+                for (d, &w) in d.iter_mut().zip(src) {
+                    *d = w * f;
+                }
             }
-        }
+        });
     }
 
     /// The pre-activation without bias of the layer after `first` for `count` mask sets

@@ -272,6 +272,7 @@ impl Engine {
                 &self.fold,
                 &self.active,
                 self.base_rows,
+                threads,
             );
             BasePath::ActiveGemm
         } else if self.tables.prepare(

@@ -1,9 +1,9 @@
 //! A chunk of particles as the engine sees it: its masks, and its per-thread scratch.
 
 use crate::kernels::grow;
+use crate::mlp::MaskedMlp;
 
 use super::corrections::FlipOrder;
-use crate::mlp::MaskedMlp;
 
 /// Particles per work unit. Fixed, so that the particle batches handed to the matrix
 /// products (and hence every rounding) are the same whatever the number of threads.

@@ -158,7 +158,8 @@ impl FlipOrder {
 /// those at active units kept (an inactive unit's `fold_j` is zero), and applied in
 /// increasing unit (by a counting sort, a batch at a time), so that a column read for one
 /// particle serves the chunk's other flips of that unit; each particle's corrections
-/// keep their increasing order, so its sums are the same.
+/// keep their increasing order, so its sums are the same (less the ±0 terms of the
+/// inactive units, which could only turn a -0 into +0).
 #[inline(always)]
 fn apply_by_unit(
     terms: Terms<'_>,

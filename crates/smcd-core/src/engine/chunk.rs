@@ -3,8 +3,6 @@
 use crate::kernels::grow;
 use crate::mlp::MaskedMlp;
 
-use super::corrections::FlipOrder;
-
 /// Particles per work unit. Fixed, so that the particle batches handed to the matrix
 /// products (and hence every rounding) are the same whatever the number of threads.
 pub const CHUNK: usize = 128;
@@ -93,5 +91,33 @@ impl ChunkScratch {
         grow(&mut self.act_next, mw * count);
         grow(&mut self.unpacked, mw);
         self.flip_order.ensure(mw);
+    }
+}
+
+/// Flips collected by the unit-order corrections (`corrections::apply_by_unit`) before
+/// they are applied.
+pub(crate) const FLIP_BATCH: usize = 4096;
+
+/// Scratch of the unit-order corrections: a batch of flips as drawn and in unit order,
+/// and the units' counts.
+#[derive(Debug, Default)]
+pub(crate) struct FlipOrder {
+    pub(crate) drawn: Vec<u64>,
+    pub(crate) sorted: Vec<u64>,
+    pub(crate) counts: Vec<u32>,
+}
+
+impl FlipOrder {
+    /// Room for a batch over a layer of up to `width` units (a no-op once there is).
+    pub(crate) fn ensure(&mut self, width: usize) {
+        if self.drawn.capacity() < FLIP_BATCH {
+            self.drawn.reserve_exact(FLIP_BATCH);
+        }
+        if self.sorted.len() < FLIP_BATCH {
+            self.sorted.resize(FLIP_BATCH, 0);
+        }
+        if self.counts.len() < width + 1 {
+            self.counts.resize(width + 1, 0);
+        }
     }
 }

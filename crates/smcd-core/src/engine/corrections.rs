@@ -6,7 +6,7 @@
 use crate::kernels::with_simd;
 use crate::mlp::MaskEntry;
 
-use super::chunk::ChunkMasks;
+use super::chunk::{ChunkMasks, FLIP_BATCH, FlipOrder};
 
 /// The columns of the layer after the first mask, for the corrections.
 #[derive(Debug)]
@@ -124,33 +124,6 @@ fn apply_in_registers<const L: usize>(
         },
     );
     add(bases, cur, &mut acc);
-}
-
-/// Flips collected by [`apply_by_unit`] before they are applied.
-const FLIP_BATCH: usize = 4096;
-
-/// Scratch of [`apply_by_unit`]: a batch of flips as drawn and in unit order, and the
-/// units' counts.
-#[derive(Debug, Default)]
-pub(crate) struct FlipOrder {
-    drawn: Vec<u64>,
-    sorted: Vec<u64>,
-    counts: Vec<u32>,
-}
-
-impl FlipOrder {
-    /// Room for a batch over a layer of up to `width` units (a no-op once there is).
-    pub(crate) fn ensure(&mut self, width: usize) {
-        if self.drawn.capacity() < FLIP_BATCH {
-            self.drawn.reserve_exact(FLIP_BATCH);
-        }
-        if self.sorted.len() < FLIP_BATCH {
-            self.sorted.resize(FLIP_BATCH, 0);
-        }
-        if self.counts.len() < width + 1 {
-            self.counts.resize(width + 1, 0);
-        }
-    }
 }
 
 /// [`Corrections::apply`] for a layer of more than 64 outputs (a hidden layer of 1024,

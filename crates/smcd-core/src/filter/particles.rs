@@ -114,16 +114,25 @@ impl Families {
     }
 
     /// The families of particles drawn from `ancestors`: one per distinct ancestor, in
-    /// the order of their first copy.
+    /// the order of their first copy. Without a branch on whether an ancestor is new
+    /// (with spread weights that mispredicted about every other particle): each particle
+    /// is written as the next representative, which only a new family keeps.
     pub(super) fn regroup(&mut self, ancestors: &[usize]) {
-        self.representatives.clear();
+        let reps = &mut self.representatives;
+        // Within the capacity of one family per particle: nothing is allocated.
+        reps.clear();
+        reps.resize(ancestors.len(), 0);
+        let mut count = 0;
         for (n, &a) in ancestors.iter().enumerate() {
-            if self.family_of_ancestor[a] == u32::MAX {
-                self.family_of_ancestor[a] = self.representatives.len() as u32;
-                self.representatives.push(n as u32);
-            }
-            self.family[n] = self.family_of_ancestor[a];
+            let f = self.family_of_ancestor[a];
+            let new = f == u32::MAX;
+            let id = if new { count as u32 } else { f };
+            self.family_of_ancestor[a] = id;
+            reps[count] = n as u32;
+            count += usize::from(new);
+            self.family[n] = id;
         }
+        reps.truncate(count);
         for &a in ancestors {
             self.family_of_ancestor[a] = u32::MAX;
         }
@@ -275,5 +284,47 @@ impl ChunkMasks for CurrentChunk<'_> {
     #[inline(always)]
     fn mask(&self, k: usize) -> &[u64] {
         self.masks.particle(self.chunk * CHUNK + k)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::Rng;
+
+    /// The families of drawn ancestors against a grouping by hand: one per distinct
+    /// ancestor in the order of first copy, its representative that first copy; sorted
+    /// draws (as systematic resampling gives) and unsorted ones, a single ancestor, all
+    /// distinct; and regrouping twice leaves no state behind.
+    #[test]
+    fn regroup_makes_one_family_per_distinct_ancestor() {
+        let mut rng = Rng::from_seed(31);
+        let n = 200;
+        let mut f = Families::new(n);
+        for case in 0..60 {
+            let mut ancestors: Vec<usize> = match case % 4 {
+                0 => vec![17; n],
+                1 => (0..n).rev().collect(),
+                _ => (0..n)
+                    .map(|_| (rng.uniform() * (n / 3) as f64) as usize)
+                    .collect(),
+            };
+            if case % 4 == 2 {
+                ancestors.sort_unstable();
+            }
+            f.regroup(&ancestors);
+            let (mut reps, mut family) = (Vec::new(), vec![0u32; n]);
+            let mut seen = std::collections::HashMap::new();
+            for (p, &a) in ancestors.iter().enumerate() {
+                let id = *seen.entry(a).or_insert_with(|| {
+                    reps.push(p as u32);
+                    reps.len() as u32 - 1
+                });
+                family[p] = id;
+            }
+            assert_eq!(f.representatives, reps, "case {case}");
+            assert_eq!(f.family, family, "case {case}");
+            assert!(f.family_of_ancestor.iter().all(|&x| x == u32::MAX));
+        }
     }
 }

@@ -161,6 +161,12 @@ impl Tables {
                 let p = ((word >> ((g % per_word) * bits)) & low) as usize;
                 &sums[(g * patterns + p) * n..(g * patterns + p + 1) * n]
             };
+            #[cfg(target_arch = "x86_64")]
+            if n <= 16 && is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU has AVX-512F; `entry` gives `n` values per group.
+                unsafe { wide_sums_avx512(&entry, groups, &out.bias, y) };
+                continue;
+            }
             if n <= 8 {
                 // Four independent partial sums hide the latency of the additions.
                 let mut acc = [[0.0f32; 8]; 4];
@@ -181,12 +187,6 @@ impl Tables {
                     *v = out.bias[o] + ((acc[0][o] + acc[1][o]) + (acc[2][o] + acc[3][o]));
                 }
             } else {
-                #[cfg(target_arch = "x86_64")]
-                if n <= 16 && is_x86_feature_detected!("avx512f") {
-                    // SAFETY: the CPU has AVX-512F; `entry` gives `n` values per group.
-                    unsafe { wide_sums_avx512(&entry, groups, &out.bias, y) };
-                    continue;
-                }
                 y.copy_from_slice(&out.bias);
                 for g in 0..groups {
                     for (a, &v) in y.iter_mut().zip(entry(g)) {
@@ -198,16 +198,16 @@ impl Tables {
     }
 }
 
-/// One set's output from the table's entries (`entry(g)`: group `g`'s `n` sums) for
-/// 9 to 16 outputs, in one AVX-512 register (lanes past `n` loaded as zeros and never
-/// stored), as four partial sums over the groups in turn (group `g` into sum `g % 4`,
-/// the last `groups % 4` into the first), added as the narrow path adds them:
-/// `bias + ((s0 + s1) + (s2 + s3))`. The portable loop kept one running sum in memory,
-/// built for the baseline CPU.
+/// One set's output from the table's entries (`entry(g)`: group `g`'s `n` sums) for up
+/// to 16 outputs, in one AVX-512 register (lanes past `n` loaded as zeros and never
+/// stored): the portable narrow path's four partial sums over the groups in turn (group
+/// `g` into sum `g % 4`, the last `groups % 4` into the first) and its
+/// `bias + ((s0 + s1) + (s2 + s3))`, so the same values. For 9 to 16 outputs the portable
+/// loop keeps one running sum in memory.
 ///
 /// # Safety
-/// The CPU must have AVX-512F; `8 < y.len() ≤ 16`, and every `entry(g)` and `bias` hold
-/// at least `y.len()` values.
+/// The CPU must have AVX-512F; `y.len() ≤ 16`, and every `entry(g)` and `bias` hold at
+/// least `y.len()` values.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 unsafe fn wide_sums_avx512<'e>(

@@ -106,8 +106,8 @@ fn wide_output_layers_take_the_active_gemm() {
 
 /// Output widths on each side of the engine's thresholds, with shared ancestors: up to
 /// four outputs take the masked sums (here over 100 units, not a whole number of mask
-/// words, and over one word) and the 4-wide corrections; six take the tables and the
-/// 8-wide corrections, 9 and 16 the tables in one AVX-512 register; 9, 17, 33 and 49
+/// words, and over one word) and the 4-wide corrections; six take the tables (summed in
+/// one AVX-512 register, as 9 and 16 do) and the 8-wide corrections; 9, 17, 33 and 49
 /// outputs are the fewest of the 16-, 32-, 48- and 64-wide corrections, 64 the most, and
 /// 65 takes the unpadded columns; from 17 on, the base is the active-column GEMM.
 #[test]

@@ -316,6 +316,126 @@ impl<'a, T: Send> Chunked for ChunksMut<'a, T> {
     }
 }
 
+/// A mutable slice of rows of `row_len` elements cut across them, for
+/// [`for_each_chunk_mut`]: item `b` gets elements `b·width .. min((b + 1)·width, row_len)`
+/// of every row (a [`ColumnBlock`]). Made by [`column_blocks_mut`].
+pub(crate) struct ColumnBlocksMut<'a, T> {
+    ptr: *mut T,
+    rows: usize,
+    row_len: usize,
+    width: usize,
+    _slice: PhantomData<&'a mut [T]>,
+}
+
+// SAFETY: as for `ChunksMut`: the slice is borrowed mutably for `'a` and only reached
+// through `chunk`, once per index; distinct indices' column ranges are disjoint in every
+// row, so no two live blocks overlap.
+unsafe impl<T: Send> Sync for ColumnBlocksMut<'_, T> {}
+
+/// `slice`, whole rows of `row_len` elements, in blocks of `width` columns for
+/// [`for_each_chunk_mut`].
+pub(crate) fn column_blocks_mut<T>(
+    slice: &mut [T],
+    row_len: usize,
+    width: usize,
+) -> ColumnBlocksMut<'_, T> {
+    assert!(
+        row_len > 0 && width > 0,
+        "blocks of {width} columns of rows of {row_len}"
+    );
+    assert!(
+        slice.len().is_multiple_of(row_len),
+        "a slice of {} is not whole rows of {row_len}",
+        slice.len()
+    );
+    ColumnBlocksMut {
+        ptr: slice.as_mut_ptr(),
+        rows: slice.len() / row_len,
+        row_len,
+        width,
+        _slice: PhantomData,
+    }
+}
+
+/// One item's columns of every row of a [`ColumnBlocksMut`].
+pub(crate) struct ColumnBlock<'a, T> {
+    ptr: *mut T,
+    rows: usize,
+    row_len: usize,
+    start: usize,
+    len: usize,
+    _slice: PhantomData<&'a mut [T]>,
+}
+
+impl<T> ColumnBlock<'_, T> {
+    /// The block's columns.
+    pub(crate) fn columns(&self) -> std::ops::Range<usize> {
+        self.start..self.start + self.len
+    }
+
+    /// Number of rows.
+    pub(crate) fn rows(&self) -> usize {
+        self.rows
+    }
+
+    /// Row `src`'s elements in the block's columns to read, and row `dst`'s to write
+    /// (two distinct rows).
+    pub(crate) fn rows_pair(&mut self, src: usize, dst: usize) -> (&[T], &mut [T]) {
+        assert!(
+            src != dst && src < self.rows && dst < self.rows,
+            "rows {src} and {dst} of {}",
+            self.rows
+        );
+        // SAFETY: both in bounds, as in `row`; distinct rows do not overlap, and `&mut
+        // self` keeps no other row borrowed.
+        unsafe {
+            (
+                std::slice::from_raw_parts(self.ptr.add(src * self.row_len + self.start), self.len),
+                std::slice::from_raw_parts_mut(
+                    self.ptr.add(dst * self.row_len + self.start),
+                    self.len,
+                ),
+            )
+        }
+    }
+
+    /// Row `r`'s elements in the block's columns.
+    pub(crate) fn row(&mut self, r: usize) -> &mut [T] {
+        assert!(r < self.rows, "row {r} of {}", self.rows);
+        // SAFETY: in bounds (`r < rows`, `start + len <= row_len`); the block's columns
+        // belong to this block alone, and `&mut self` keeps one row borrowed at a time.
+        unsafe {
+            std::slice::from_raw_parts_mut(self.ptr.add(r * self.row_len + self.start), self.len)
+        }
+    }
+}
+
+impl<'a, T: Send> Chunked for ColumnBlocksMut<'a, T> {
+    type Chunk = ColumnBlock<'a, T>;
+
+    fn count(&self) -> usize {
+        self.row_len.div_ceil(self.width)
+    }
+
+    unsafe fn chunk(&self, i: usize) -> ColumnBlock<'a, T> {
+        let start = i * self.width;
+        assert!(
+            start < self.row_len,
+            "block {i} of rows of {} in blocks of {}",
+            self.row_len,
+            self.width
+        );
+        ColumnBlock {
+            ptr: self.ptr,
+            rows: self.rows,
+            row_len: self.row_len,
+            start,
+            len: self.width.min(self.row_len - start),
+            _slice: PhantomData,
+        }
+    }
+}
+
 macro_rules! chunked_tuple {
     ($($name:ident $index:tt),+) => {
         impl<$($name: Chunked),+> Chunked for ($($name,)+) {
@@ -431,6 +551,51 @@ mod tests {
         });
         assert!(a.iter().enumerate().all(|(i, &v)| v == (i / 64) as u32 + 1));
         assert!(b.iter().all(|&v| v == 1));
+    }
+
+    /// On a team of 8 threads, every element of rows of 100 cut into blocks of 32 columns
+    /// (the last of 4) is written once, by the item of its block; a ragged slice panics.
+    #[test]
+    fn column_blocks_cover_every_element_once() {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(8)
+            .build()
+            .unwrap();
+        let mut a = vec![0u32; 100 * 37];
+        pool.install(|| {
+            with_team(|team| {
+                for_each_chunk_mut(
+                    Threads::Team(team),
+                    column_blocks_mut(&mut a, 100, 32),
+                    |b, mut block| {
+                        assert_eq!(block.rows(), 37);
+                        let cols = block.columns();
+                        for r in 0..block.rows() {
+                            for (c, v) in cols.clone().zip(block.row(r).iter_mut()) {
+                                *v += (b * 1000 + c) as u32 + 1;
+                            }
+                        }
+                    },
+                )
+            })
+        });
+        for (i, &v) in a.iter().enumerate() {
+            let c = i % 100;
+            assert_eq!(v, ((c / 32) * 1000 + c) as u32 + 1, "element {i}");
+        }
+        // A pair of rows: row 3's block read, row 5's written.
+        let blocks = column_blocks_mut(&mut a, 100, 32);
+        // SAFETY: the only live block of index 1.
+        let mut block = unsafe { blocks.chunk(1) };
+        let (src, dst) = block.rows_pair(3, 5);
+        let src = src.to_vec();
+        dst.copy_from_slice(&src);
+        assert_eq!(&a[500 + 32..500 + 64], &a[300 + 32..300 + 64]);
+        let ragged = std::panic::catch_unwind(|| {
+            let mut v = vec![0u8; 250];
+            column_blocks_mut(&mut v, 100, 32).count()
+        });
+        assert!(ragged.is_err());
     }
 }
 

@@ -22,6 +22,26 @@ pub(crate) trait ChunkMasks {
     fn mask(&self, k: usize) -> &[u64];
 }
 
+/// The distinct masks of particles that share ancestors.
+#[derive(Clone, Copy)]
+pub(crate) struct Families<'a> {
+    /// Number of families.
+    pub(crate) count: usize,
+    /// Family `s`'s mask words.
+    pub(crate) mask: &'a (dyn Fn(usize) -> &'a [u64] + Sync),
+    /// Generations of lineage known: `origin` is generation 0, `parent(g, a)` for
+    /// `1 <= g < generations`.
+    pub(crate) generations: usize,
+    /// Family `s`'s ancestor (an id below the number of particles).
+    pub(crate) origin: &'a (dyn Fn(usize) -> u32 + Sync),
+    /// The ancestor, one generation further back (generation `g`), of ancestor `a`.
+    pub(crate) parent: &'a (dyn Fn(usize, u32) -> u32 + Sync),
+}
+
+/// Rows per block of a base too wide for registers (512 B of each column): the families'
+/// bases are evaluated and corrected a block at a time (see `Engine::evaluate_family_bases`).
+pub(crate) const ROW_BLOCK: usize = 128;
+
 /// Per-thread scratch for one chunk of particles.
 #[derive(Debug, Default)]
 pub(crate) struct ChunkScratch {

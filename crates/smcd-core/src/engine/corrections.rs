@@ -6,7 +6,7 @@
 use crate::kernels::with_simd;
 use crate::mlp::MaskEntry;
 
-use super::chunk::{ChunkMasks, FLIP_BATCH, FlipOrder};
+use super::chunk::{ChunkMasks, FLIP_BATCH, FlipOrder, ROW_BLOCK};
 
 /// The columns of the layer after the first mask, for the corrections.
 #[derive(Debug)]
@@ -16,6 +16,12 @@ pub(super) struct Corrections {
     /// add from a table a quarter of L1, 16 KiB for 1024 units; 41 outputs: three
     /// 16-wide ones, where the unpadded 41 took two and a scalar tail of nine).
     padded: Padded,
+    /// For more than 64 outputs, the columns by blocks of [`ROW_BLOCK`] rows: block `b`'s
+    /// piece of column `j` at `(b · width + j) · ROW_BLOCK` (the last block padded with
+    /// zeros), so that one block's pieces of every column are contiguous (as pieces of
+    /// the columns themselves, 4 KiB apart, they fell into the same few cache sets).
+    blocks: Vec<f32>,
+    width: usize,
 }
 
 /// [`Corrections`]' padded columns, by width (`None`: more than 64 outputs, where the
@@ -60,7 +66,49 @@ impl Corrections {
             49..=64 => Padded::L64(padded(columns, rows, width)),
             _ => Padded::None,
         };
-        Corrections { padded }
+        let mut blocks = Vec::new();
+        if matches!(padded, Padded::None) {
+            let nb = rows.div_ceil(ROW_BLOCK);
+            blocks = vec![0.0; nb * width * ROW_BLOCK];
+            for b in 0..nb {
+                for j in 0..width {
+                    let r = b * ROW_BLOCK..rows.min((b + 1) * ROW_BLOCK);
+                    let dst = &mut blocks[(b * width + j) * ROW_BLOCK..][..r.len()];
+                    dst.copy_from_slice(&columns[j * rows..][r]);
+                }
+            }
+        }
+        Corrections {
+            padded,
+            blocks,
+            width,
+        }
+    }
+
+    /// Block `b` of rows (`ROW_BLOCK` rows from `b · ROW_BLOCK`, fewer in the last) of a
+    /// base: `dst = src` corrected at each of `flips` (`bit << 1 | value`, see
+    /// `FamilyTree::flips`), in their order, by `± fold_j W[rows, j]` each (a product,
+    /// then a sum). For more than 64 outputs.
+    pub(super) fn correct_block(
+        &self,
+        terms: Terms<'_>,
+        flips: &[u32],
+        b: usize,
+        src: &[f32],
+        dst: &mut [f32],
+    ) {
+        debug_assert!(!self.padded());
+        let block = &self.blocks[b * self.width * ROW_BLOCK..(b + 1) * self.width * ROW_BLOCK];
+        let pieces = flips.iter().filter_map(|&e| {
+            let (j, f) = flip_term(terms, (e >> 1) as usize, e & 1 == 1)?;
+            Some((&block[j * ROW_BLOCK..(j + 1) * ROW_BLOCK], f))
+        });
+        add_pieces(src, dst, pieces);
+    }
+
+    /// Whether the columns are padded to a register width (at most 64 outputs).
+    pub(super) fn padded(&self) -> bool {
+        !matches!(self.padded, Padded::None)
     }
 
     /// Run `chunk`'s transition, correcting each particle's base (column `k` of `bases`,
@@ -201,6 +249,72 @@ fn apply_batch(
     drawn.clear();
 }
 
+/// `dst = src + Σ f · piece` over `pieces` (each at least as long as `dst`, at most
+/// [`ROW_BLOCK`] values), in their order, lane by lane: each term a product, then a sum.
+/// In eight AVX-512 registers where the CPU has them (the same values).
+pub(super) fn add_pieces<'a>(
+    src: &[f32],
+    dst: &mut [f32],
+    pieces: impl Iterator<Item = (&'a [f32], f32)>,
+) {
+    assert!(src.len() == dst.len() && dst.len() <= ROW_BLOCK);
+    #[cfg(target_arch = "x86_64")]
+    if is_x86_feature_detected!("avx512f") {
+        // SAFETY: the CPU has AVX-512F.
+        unsafe { add_pieces_avx512(src, dst, pieces) };
+        return;
+    }
+    dst.copy_from_slice(src);
+    with_simd(
+        #[inline(always)]
+        || {
+            for (piece, f) in pieces {
+                for (c, &w) in dst.iter_mut().zip(&piece[..src.len()]) {
+                    *c += f * w;
+                }
+            }
+        },
+    );
+}
+
+/// [`add_pieces`] with the rows in eight AVX-512 registers from `src` to `dst`.
+///
+/// # Safety
+/// The CPU must have AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn add_pieces_avx512<'a>(
+    src: &[f32],
+    dst: &mut [f32],
+    pieces: impl Iterator<Item = (&'a [f32], f32)>,
+) {
+    use std::arch::x86_64::*;
+    const V: usize = ROW_BLOCK / 16;
+    let n = dst.len();
+    assert!(src.len() == n && n <= ROW_BLOCK);
+    let lanes: [__mmask16; V] = std::array::from_fn(|v| {
+        let k = n.saturating_sub(v * 16).min(16);
+        if k == 16 { 0xFFFF } else { (1u16 << k) - 1 }
+    });
+    // SAFETY: each masked load reads lanes below `n` of `src` only.
+    let mut acc: [__m512; V] = std::array::from_fn(|v| unsafe {
+        _mm512_maskz_loadu_ps(lanes[v], src.as_ptr().add(v * 16))
+    });
+    for (piece, f) in pieces {
+        assert!(piece.len() >= n);
+        let f = _mm512_set1_ps(f);
+        for (v, a) in acc.iter_mut().enumerate() {
+            // SAFETY: lanes below `n` of the piece only (asserted long enough).
+            let w = unsafe { _mm512_maskz_loadu_ps(lanes[v], piece.as_ptr().add(v * 16)) };
+            *a = _mm512_add_ps(*a, _mm512_mul_ps(f, w));
+        }
+    }
+    for (v, a) in acc.iter().enumerate() {
+        // SAFETY: lanes below `n` of `dst` only.
+        unsafe { _mm512_mask_storeu_ps(dst.as_mut_ptr().add(v * 16), lanes[v], *a) };
+    }
+}
+
 /// Add to a base column the effect of mask bit `pos` having just flipped to `on`:
 /// `± fold_j W[:, j]` when the bit belongs to the first masked activation (nothing
 /// otherwise).
@@ -228,4 +342,43 @@ fn flip_term(terms: Terms<'_>, pos: usize, on: bool) -> Option<(usize, f32)> {
         j,
         f32::from_bits(terms.fold[j].to_bits() ^ (u32::from(!on) << 31)),
     ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::Rng;
+
+    /// [`add_pieces`] (in AVX-512 registers where the CPU has them) against the portable
+    /// loop bit for bit: 1 to [`ROW_BLOCK`] rows, no piece to forty, pieces longer than
+    /// the rows, factors of both signs, values of mixed magnitude.
+    #[test]
+    fn pieces_add_as_the_portable_loop() {
+        let mut rng = Rng::from_seed(3);
+        let value = |rng: &mut Rng| {
+            let e = (rng.uniform() * 20.0 - 10.0) as i32;
+            ((rng.uniform() - 0.5) * 2f64.powi(e)) as f32
+        };
+        for n in (1..=ROW_BLOCK).step_by(7).chain([16, 64, ROW_BLOCK]) {
+            for flips in [0, 1, 5, 40] {
+                let src: Vec<f32> = (0..n).map(|_| value(&mut rng)).collect();
+                let pieces: Vec<(Vec<f32>, f32)> = (0..flips)
+                    .map(|_| {
+                        let len = n + (rng.uniform() * 9.0) as usize;
+                        ((0..len).map(|_| value(&mut rng)).collect(), value(&mut rng))
+                    })
+                    .collect();
+                let mut got = vec![f32::NAN; n];
+                add_pieces(&src, &mut got, pieces.iter().map(|(p, f)| (&p[..], *f)));
+                let mut want = src.clone();
+                for (p, f) in &pieces {
+                    for (w, &v) in want.iter_mut().zip(p) {
+                        *w += f * v;
+                    }
+                }
+                let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&got), bits(&want), "{n} rows, {flips} pieces");
+            }
+        }
+    }
 }

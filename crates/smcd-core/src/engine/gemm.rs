@@ -5,26 +5,42 @@ use faer::{Accum, MatMut, MatRef, Par};
 
 use crate::kernels::{bias_relu_mask, dot, gemm, grow, unpack_bits};
 use crate::mlp::{Activation, MaskEntry, MaskedMlp};
-use crate::team::{Threads, chunks_mut, for_each_chunk_mut};
+use crate::team::{Threads, column_blocks_mut, for_each_chunk_mut};
 
 use super::chunk::ChunkScratch;
+use super::chunk::ROW_BLOCK;
 
 /// Active columns scaled per parallel item of [`ActiveColumns::prepare`].
 const COLUMNS_PER_ITEM: usize = 64;
 
 /// The columns of the layer after the first mask where the shared activation is not zero,
-/// scaled by it.
+/// scaled by it, in blocks of rows.
 #[derive(Debug)]
 pub(super) struct ActiveColumns {
-    /// `fold_j W[:, j]` for the active units `j`, column-major `rows × active`.
+    /// `fold_j W[:, j]` for the active units `j`, by blocks of `height` rows: block `b`
+    /// (rows `b · height ..`, fewer in the last, padded with zeros) holds active column
+    /// `a`'s piece at `(b · active + a) · height`. One block's pieces are contiguous, so
+    /// that a block's product and corrections read a few hundred KB that stay in cache.
     columns: Vec<f32>,
+    rows: usize,
+    /// Rows per block: [`ROW_BLOCK`], or all of them when there are fewer.
+    height: usize,
+    /// The active units' count (at the last [`ActiveColumns::prepare`]).
+    active: usize,
+    /// Each unit's index among the active ones (at the active units).
+    index: Vec<u32>,
 }
 
 impl ActiveColumns {
     /// Room for every column of a layer of `rows` outputs over `width` units.
     pub(super) fn new(rows: usize, width: usize) -> Self {
+        let height = rows.min(ROW_BLOCK);
         ActiveColumns {
-            columns: vec![0.0; rows * width],
+            columns: vec![0.0; rows.div_ceil(height) * height * width],
+            rows,
+            height,
+            active: 0,
+            index: vec![0; width],
         }
     }
 
@@ -32,7 +48,35 @@ impl ActiveColumns {
     pub(super) fn none() -> Self {
         ActiveColumns {
             columns: Vec::new(),
+            rows: 0,
+            height: 1,
+            active: 0,
+            index: Vec::new(),
         }
+    }
+
+    /// Number of blocks of rows.
+    pub(super) fn blocks(&self) -> usize {
+        self.rows.div_ceil(self.height)
+    }
+
+    /// Rows per block (the last may have fewer).
+    pub(super) fn height(&self) -> usize {
+        self.height
+    }
+
+    /// Block `b`'s rows.
+    pub(super) fn block_rows(&self, b: usize) -> std::ops::Range<usize> {
+        b * self.height..self.rows.min((b + 1) * self.height)
+    }
+
+    /// Unit `j`'s piece of block `b` (`height` values, the rows past the layer's zero),
+    /// for an active unit `j`.
+    #[inline]
+    pub(super) fn piece(&self, b: usize, j: usize) -> &[f32] {
+        let a = self.index[j] as usize;
+        let h = self.height;
+        &self.columns[(b * self.active + a) * h..(b * self.active + a + 1) * h]
     }
 
     /// Scale the active columns (`columns`, column `j` contiguous, `rows` each) by `fold`,
@@ -46,24 +90,91 @@ impl ActiveColumns {
         rows: usize,
         threads: Threads<'_>,
     ) {
-        let n = rows;
-        let threads = threads.pool_only_if(active.len() * n >= 1 << 18);
-        let dst = chunks_mut(&mut self.columns[..active.len() * n], COLUMNS_PER_ITEM * n);
-        for_each_chunk_mut(threads, dst, |item, dst| {
+        debug_assert_eq!(rows, self.rows);
+        let (n, h, na) = (rows, self.height, active.len());
+        self.active = na;
+        for (a, &j) in active.iter().enumerate() {
+            self.index[j as usize] = a as u32;
+        }
+        let threads = threads.pool_only_if(na * n >= 1 << 18);
+        let nb = self.blocks();
+        let dst = column_blocks_mut(
+            &mut self.columns[..nb * na * h],
+            na * h,
+            COLUMNS_PER_ITEM * h,
+        );
+        for_each_chunk_mut(threads, dst, |item, mut blocks| {
             let first = item * COLUMNS_PER_ITEM;
-            for (d, &j) in dst.chunks_exact_mut(n).zip(&active[first..]) {
-                let f = fold[j as usize];
-                let src = &columns[j as usize * n..(j as usize + 1) * n];
-                for (d, &w) in d.iter_mut().zip(src) {
-                    *d = w * f;
+            for b in 0..blocks.rows() {
+                let r = b * h..n.min((b + 1) * h);
+                for (d, &j) in blocks.row(b).chunks_exact_mut(h).zip(&active[first..]) {
+                    let f = fold[j as usize];
+                    let src = &columns[j as usize * n..][r.clone()];
+                    for (d, &w) in d.iter_mut().zip(src) {
+                        *d = w * f;
+                    }
+                    d[r.len()..].fill(0.0);
                 }
             }
         });
     }
 
+    /// Each of `count` mask sets' bits at the `active` units as 0.0 / 1.0 (`masks(k)`
+    /// gives set `k`'s words), into `gathered` (`active × count`, column per set).
+    pub(super) fn gather<'m>(
+        first: &MaskEntry,
+        active: &[u32],
+        masks: impl Fn(usize) -> &'m [u64],
+        count: usize,
+        gathered: &mut [f32],
+        unpacked: &mut [f32],
+    ) {
+        let na = active.len();
+        for k in 0..count {
+            let m = &mut unpacked[..first.width];
+            unpack_bits(masks(k), first.offset, m);
+            let col = &mut gathered[k * na..(k + 1) * na];
+            for (v, &j) in col.iter_mut().zip(active) {
+                *v = m[j as usize];
+            }
+        }
+    }
+
+    /// Block `b` of the pre-activation without bias for `count` sets gathered in
+    /// `gathered` (see [`ActiveColumns::gather`]), into `dst` (rows of block `b` × count,
+    /// column per set, column stride `ld`).
+    pub(super) fn eval_block(
+        &self,
+        b: usize,
+        gathered: &[f32],
+        count: usize,
+        dst: &mut [f32],
+        ld: usize,
+    ) {
+        let (h, na) = (self.height, self.active);
+        let r = self.block_rows(b);
+        gemm(
+            MatMut::from_column_major_slice_with_stride_mut(
+                &mut dst[..ld * (count - 1) + r.len()],
+                r.len(),
+                count,
+                ld,
+            ),
+            Accum::Replace,
+            MatRef::from_column_major_slice_with_stride(
+                &self.columns[b * na * h..(b + 1) * na * h],
+                r.len(),
+                na,
+                h,
+            ),
+            MatRef::from_column_major_slice(&gathered[..na * count], na, count),
+            Par::Seq,
+        );
+    }
+
     /// The pre-activation without bias of the layer after `first` for `count` mask sets
     /// (`masks(k)` gives set `k`'s words), into `dst` (`rows × count`, column per set):
-    /// each set's bits at the `active` units, times the active columns.
+    /// each set's bits at the `active` units, times the active columns, block by block.
     #[allow(clippy::too_many_arguments)]
     pub(super) fn eval<'m>(
         &self,
@@ -76,22 +187,12 @@ impl ActiveColumns {
         gathered: &mut [f32],
         unpacked: &mut [f32],
     ) {
-        let (n, na) = (rows, active.len());
-        for k in 0..count {
-            let m = &mut unpacked[..first.width];
-            unpack_bits(masks(k), first.offset, m);
-            let col = &mut gathered[k * na..(k + 1) * na];
-            for (v, &j) in col.iter_mut().zip(active) {
-                *v = m[j as usize];
-            }
+        debug_assert_eq!((rows, active.len()), (self.rows, self.active));
+        Self::gather(first, active, masks, count, gathered, unpacked);
+        for b in 0..self.blocks() {
+            let r = self.block_rows(b);
+            self.eval_block(b, gathered, count, &mut dst[r.start..rows * count], rows);
         }
-        gemm(
-            MatMut::from_column_major_slice_mut(&mut dst[..n * count], n, count),
-            Accum::Replace,
-            MatRef::from_column_major_slice(&self.columns[..n * na], n, na),
-            MatRef::from_column_major_slice(&gathered[..na * count], na, count),
-            Par::Seq,
-        );
     }
 }
 

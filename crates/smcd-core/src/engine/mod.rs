@@ -27,6 +27,7 @@ mod bf16_later;
 mod block_sums;
 mod chunk;
 mod corrections;
+mod family_tree;
 mod gemm;
 #[cfg(target_arch = "x86_64")]
 mod masked_sums;
@@ -35,15 +36,18 @@ mod tables;
 
 use std::sync::Mutex;
 
-use chunk::BaseParts;
 pub use chunk::CHUNK;
-pub(crate) use chunk::ChunkMasks;
+use chunk::{BaseParts, ROW_BLOCK};
+pub(crate) use chunk::{ChunkMasks, Families};
 
 use crate::mlp::{MaskEntry, MaskedMlp, Workspace};
 use crate::plan::Precision;
-use crate::team::{Threads, chunks_mut, for_each_chunk_mut, lock_slot, slot_count};
+use crate::team::{
+    Threads, chunks_mut, column_blocks_mut, for_each_chunk_mut, lock_slot, slot_count,
+};
 use chunk::ChunkScratch;
-use corrections::{Corrections, Terms};
+use corrections::{Corrections, Terms, add_pieces};
+use family_tree::{Differences, FamilyTree};
 use gemm::{ActiveColumns, later_layers};
 use prefix::Prefix;
 use tables::Tables;
@@ -55,6 +59,14 @@ use tables::Tables;
 /// 360–390 µs for the families' bases on it, plus 35 µs to build it, against 253 µs as
 /// the GEMM.
 const TABLE_MAX_OUTPUTS: usize = 16;
+
+/// Families per parallel item of a stage corrected from its references (at most 64
+/// outputs).
+const STAGE_ITEM: usize = 32;
+
+/// Roots whose bits one parallel item gathers (see
+/// [`Engine::evaluate_family_bases_by_block`]).
+const GATHER_ITEM: usize = 16;
 
 /// How [`Engine::evaluate_chunk`] evaluates the particles at the current input.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -75,15 +87,6 @@ pub(crate) struct Population<'a> {
     pub(crate) families: Option<Families<'a>>,
     /// The probability that a bit flips in the transition (0 when there is none).
     pub(crate) flip_prob: f64,
-}
-
-/// The distinct masks of particles that share ancestors.
-#[derive(Clone, Copy)]
-pub(crate) struct Families<'a> {
-    /// Number of families.
-    pub(crate) count: usize,
-    /// Family `s`'s mask words.
-    pub(crate) mask: &'a (dyn Fn(usize) -> &'a [u64] + Sync),
 }
 
 /// How the base is computed at the current input.
@@ -126,9 +129,16 @@ pub(crate) struct Engine {
     corrections: Corrections,
     base_path: BasePath,
     evaluation: Evaluation,
-    /// Each family's base (`base_rows` values per family) under
+    /// Each family's base (`base_rows` values per family, in the slots of `tree`) under
     /// [`Evaluation::FamilyCorrections`].
     family_bases: Vec<f32>,
+    /// Which families' bases are evaluated, and which corrected from another's.
+    tree: FamilyTree,
+    /// The active units' bits in mask words (see [`family_tree::active_bits`]).
+    active_bits: Vec<u64>,
+    /// A chunk of roots' bits at the active units, for their product by blocks of rows
+    /// (`width × CHUNK`; empty unless the base is the active-column GEMM).
+    root_rhs: Vec<f32>,
     /// One scratch per thread of the pool, and one for a caller outside it.
     scratch: Vec<Mutex<ChunkScratch>>,
     /// The layers after the base in bf16, under [`Precision::Bf16`] when the base is not
@@ -196,6 +206,13 @@ impl Engine {
             base_path: BasePath::FoldedDots,
             evaluation: Evaluation::EachParticle,
             family_bases: vec![0.0; n_particles * rows],
+            tree: FamilyTree::new(n_particles, width),
+            active_bits: vec![0; model.mask_dim().div_ceil(64)],
+            root_rhs: if base_is_output && rows <= TABLE_MAX_OUTPUTS {
+                Vec::new()
+            } else {
+                vec![0.0; width * CHUNK]
+            },
             scratch: Vec::new(),
             #[cfg(target_arch = "x86_64")]
             bf16: (precision == Precision::Bf16 && !base_is_output)
@@ -288,12 +305,35 @@ impl Engine {
         };
         self.evaluation = match population.families {
             Some(families) if self.corrections_pay(population.flip_prob) => {
+                family_tree::active_bits(&self.first, &self.active, &mut self.active_bits);
+                self.tree.build(
+                    &families,
+                    self.flip_cost(),
+                    &self.active_bits,
+                    self.active.len(),
+                );
                 self.evaluate_family_bases(model, families, threads);
                 Evaluation::FamilyCorrections
             }
             _ => Evaluation::EachParticle,
         };
         self.evaluation
+    }
+
+    /// What correcting a family's base at one bit costs, in units of its evaluation (see
+    /// [`FamilyTree::build`]), or `None` when relating the families does not pay: a
+    /// masked sum's or a table's base costs about what relating them does, and on AMX a
+    /// bf16 base of at most 64 rows is cheaper than its corrections in registers (wide
+    /// last, 2 threads: 0.31 ms a step with every family evaluated, 0.38 related). An
+    /// f32 product reads each unit's column for about 8 corrections' time (tracking
+    /// both, 2 threads: 1.98–2.12 ms a step at 8, 2.12–2.14 at 16, 3.31–3.44 unrelated);
+    /// a wider bf16 product, 32 (1.73–1.88 at 32, 1.88–2.00 at 8, 1.85–2.23 unrelated).
+    fn flip_cost(&self) -> Option<usize> {
+        match self.base_path {
+            BasePath::ActiveGemm => Some(8),
+            BasePath::Bf16Product if !self.corrections.padded() => Some(32),
+            _ => None,
+        }
     }
 
     /// Whether correcting flips beats evaluating from scratch at flip probability `q`: the
@@ -331,8 +371,8 @@ impl Engine {
                 };
                 debug_assert!(family.len() >= count);
                 for (col, &f) in bases[..count * rows].chunks_exact_mut(rows).zip(family) {
-                    let f = f as usize;
-                    col.copy_from_slice(&self.family_bases[f * rows..(f + 1) * rows]);
+                    let s = self.tree.slot_of(f as usize);
+                    col.copy_from_slice(&self.family_bases[s * rows..(s + 1) * rows]);
                 }
                 let terms = Terms {
                     first: &self.first,
@@ -364,6 +404,13 @@ impl Engine {
         }
     }
 
+    /// Under [`Evaluation::FamilyCorrections`], how many families' bases the last
+    /// [`Engine::prepare`] evaluated in full (the others corrected from a relative's).
+    pub(crate) fn evaluated_bases(&self) -> Option<usize> {
+        (self.evaluation == Evaluation::FamilyCorrections)
+            .then(|| self.tree.stages().next().map_or(0, |r| r.len()))
+    }
+
     /// From the base in `s.act` to the outputs in `preds`, in the engine's precision.
     fn later_layers<'m>(
         &self,
@@ -380,38 +427,185 @@ impl Engine {
         later_layers(model, self.first.layer + 1, masks, count, preds, s);
     }
 
-    /// Each family's base into `family_bases`, chunk by chunk.
+    /// Each family's base into its slot of `family_bases`: the roots' evaluated, chunk by
+    /// chunk, then each later stage's copied from their references and corrected at the
+    /// bits where the masks differ (see [`family_tree`]).
     fn evaluate_family_bases(
         &mut self,
         model: &MaskedMlp,
         families: Families<'_>,
         threads: Threads<'_>,
     ) {
+        if self.base_path == BasePath::ActiveGemm && !self.corrections.padded() {
+            return self.evaluate_family_bases_by_block(model, families, threads);
+        }
         let rows = self.base_rows;
         let mut bases = std::mem::take(&mut self.family_bases);
         let engine = &*self;
+        let tree = &engine.tree;
+        let mut stages = tree.stages();
+        let roots = stages.next().unwrap_or(0..0);
         // A masked sum is one set at a time, so its items can be smaller than a chunk
-        // (and balance better over the threads) without changing a value; the products'
-        // batches stay whole chunks.
+        // (and balance better over the threads) without changing a value. A product's
+        // batch is a chunk but for few roots, which would leave a thread idle: then
+        // about a quarter of them (by the roots' count alone, never the threads').
         let per = if self.base_path == BasePath::MaskedSums {
             CHUNK / 4
         } else {
-            CHUNK
+            roots
+                .len()
+                .div_ceil(4)
+                .next_multiple_of(16)
+                .clamp(16, CHUNK)
         };
         for_each_chunk_mut(
             threads,
-            chunks_mut(&mut bases[..families.count * rows], per * rows),
+            chunks_mut(&mut bases[..roots.len() * rows], per * rows),
             |c, dst| {
                 let first = c * per;
                 let count = dst.len() / rows;
                 let mut s = lock_slot(&engine.scratch);
                 s.ensure(model, count);
                 let s = &mut *s;
-                let masks = |i: usize| (families.mask)(first + i);
+                let masks = |i: usize| (families.mask)(tree.family_at(first + i));
                 engine.evaluate_base(model, masks, count, dst, s.base_parts());
             },
         );
+        let terms = Terms {
+            first: &self.first,
+            fold: &self.fold,
+            columns: &self.next_columns,
+            rows,
+        };
+        for stage in stages {
+            if stage.is_empty() {
+                continue;
+            }
+            let (done, rest) = bases.split_at_mut(stage.start * rows);
+            let (done, rest) = (&*done, &mut rest[..stage.len() * rows]);
+            if self.corrections.padded() {
+                // A few outputs: each family's corrections in registers, as a particle's.
+                for_each_chunk_mut(threads, chunks_mut(rest, STAGE_ITEM * rows), |c, dst| {
+                    let first = stage.start + c * STAGE_ITEM;
+                    let count = dst.len() / rows;
+                    for (k, col) in dst.chunks_exact_mut(rows).enumerate() {
+                        let r = tree.reference(first + k);
+                        col.copy_from_slice(&done[r * rows..(r + 1) * rows]);
+                    }
+                    let mut diffs = Differences {
+                        first,
+                        count,
+                        tree,
+                        families: &families,
+                    };
+                    let mut s = lock_slot(&engine.scratch);
+                    engine
+                        .corrections
+                        .apply(terms, &mut diffs, dst, &mut s.flip_order);
+                });
+            } else {
+                // A hidden layer's bases: an item per block of rows across the stage's
+                // families, so that the block of every column it reads (and of the
+                // bases it writes) stays in its core's cache.
+                for_each_chunk_mut(
+                    threads,
+                    column_blocks_mut(rest, rows, ROW_BLOCK),
+                    |b, mut block| {
+                        let rows_in = block.columns();
+                        for k in 0..block.rows() {
+                            let s = stage.start + k;
+                            let r = tree.reference(s);
+                            let src = &done[r * rows..][rows_in.clone()];
+                            let flips = tree.flips(s);
+                            engine
+                                .corrections
+                                .correct_block(terms, flips, b, src, block.row(k));
+                        }
+                    },
+                );
+            }
+        }
         self.family_bases = bases;
+    }
+
+    /// [`Engine::evaluate_family_bases`] for an f32 base of more than 64 rows (a hidden
+    /// layer's): an item per block of rows of every family, so that the block's active
+    /// columns (a few hundred KB) stay in its core's cache from the roots' product to the
+    /// corrections of the families after them. The roots' bits are gathered first, a
+    /// chunk of them at a time.
+    fn evaluate_family_bases_by_block(
+        &mut self,
+        model: &MaskedMlp,
+        families: Families<'_>,
+        threads: Threads<'_>,
+    ) {
+        let (rows, count) = (self.base_rows, families.count);
+        let mut bases = std::mem::take(&mut self.family_bases);
+        let mut rhs = std::mem::take(&mut self.root_rhs);
+        let engine = &*self;
+        let (tree, columns) = (&engine.tree, &engine.active_columns);
+        let roots = tree.stages().next().map_or(0, |r| r.len());
+        let (na, offset) = (engine.active.len(), engine.first.offset);
+        let next = &model.layers[engine.first.layer + 1];
+        let bias = engine.base_is_output.then_some(&next.bias[..]);
+        let mut c0 = 0;
+        while c0 < roots {
+            let n = (roots - c0).min(CHUNK);
+            let last = c0 + n == roots;
+            for_each_chunk_mut(
+                threads,
+                chunks_mut(&mut rhs[..na * n], GATHER_ITEM * na.max(1)),
+                |i, g| {
+                    let first = c0 + i * GATHER_ITEM;
+                    let mut s = lock_slot(&engine.scratch);
+                    let masks = |k: usize| (families.mask)(tree.family_at(first + k));
+                    let k = g.len() / na.max(1);
+                    ActiveColumns::gather(
+                        &engine.first,
+                        &engine.active,
+                        masks,
+                        k,
+                        g,
+                        &mut s.unpacked,
+                    );
+                },
+            );
+            let rhs = &rhs[..na * n];
+            for_each_chunk_mut(
+                threads,
+                column_blocks_mut(&mut bases[..count * rows], rows, columns.height()),
+                |b, mut block| {
+                    let r = columns.block_rows(b);
+                    let mut s = lock_slot(&engine.scratch);
+                    s.ensure(model, n);
+                    let out = &mut s.act[..r.len() * n];
+                    columns.eval_block(b, rhs, n, out, r.len());
+                    for (k, v) in out.chunks_exact(r.len()).enumerate() {
+                        let dst = block.row(c0 + k);
+                        dst.copy_from_slice(v);
+                        if let Some(bias) = bias {
+                            for (d, &c) in dst.iter_mut().zip(&bias[r.clone()]) {
+                                *d += c;
+                            }
+                        }
+                    }
+                    if !last {
+                        return;
+                    }
+                    for slot in roots..count {
+                        let (src, dst) = block.rows_pair(tree.reference(slot), slot);
+                        let pieces = tree.flips(slot).iter().map(|&e| {
+                            let j = (e >> 1) as usize - offset;
+                            (columns.piece(b, j), if e & 1 == 1 { 1.0 } else { -1.0 })
+                        });
+                        add_pieces(src, dst, pieces);
+                    }
+                },
+            );
+            c0 += n;
+        }
+        self.family_bases = bases;
+        self.root_rhs = rhs;
     }
 
     /// The base of `count` mask sets (`masks(k)` gives set `k`'s words) into `dst`

@@ -266,6 +266,13 @@ impl SmcdFilter {
     pub fn step_predictions(&self) -> &[f32] {
         &self.estimates.step_predictions
     }
+    /// When the last evaluation (a step's, or a mixture prediction's) started the
+    /// particles from their families' bases, how many of those bases it evaluated in
+    /// full: the others were corrected from a related family's at the bits where their
+    /// masks differ. `None` when each particle was evaluated from its own mask.
+    pub fn evaluated_family_bases(&self) -> Option<usize> {
+        self.engine.evaluated_bases()
+    }
     /// How many distinct ancestors the current particles have (`N` when none share one).
     pub fn n_families(&self) -> usize {
         self.particles.families.count()
@@ -464,12 +471,18 @@ impl SmcdFilter {
     /// transition with flip probability `flip_prob` (0 for predictions).
     fn prepare(&mut self, x: &[f32], flip_prob: f64, threads: Threads<'_>) -> Evaluation {
         let (masks, families) = (&self.particles.masks, &self.particles.families);
+        let lineage = &self.particles.lineage;
         let family_mask = |s: usize| masks.particle(families.representatives[s] as usize);
+        let origin = |s: usize| lineage.get(0, families.representatives[s]);
+        let parent = |g: usize, a: u32| lineage.get(g, a);
         let population = Population {
             particles: self.config.n_particles,
             families: families.worth_sharing().then_some(Families {
                 count: families.count(),
                 mask: &family_mask,
+                generations: lineage.known(),
+                origin: &origin,
+                parent: &parent,
             }),
             flip_prob,
         };

@@ -177,11 +177,90 @@ impl Clone for Families {
     }
 }
 
+/// Generations of ancestry the engine may use to relate the families (see
+/// [`Lineage`]): one more than the deepest common ancestor it looks for.
+pub(super) const LINEAGE_GENERATIONS: usize = 5;
+
+/// The recent resamplings' ancestor indices, newest first: generation 0 maps each current
+/// particle to the row of its ancestor (the masks' index), generation `g` maps a row of
+/// generation `g - 1`'s masks to its own ancestor's row one step earlier. Only a guide:
+/// the engine relates families that share an ancestor here and corrects the bits where
+/// their masks differ, which it computes from the masks themselves, so a lineage that
+/// is short (after a reset) or stale costs time, never a wrong value.
+#[derive(Debug, Clone)]
+pub(super) struct Lineage {
+    /// `LINEAGE_GENERATIONS` arrays of one entry per particle, a ring.
+    generations: Vec<Vec<u32>>,
+    /// The ring's slot of generation 0.
+    newest: usize,
+    /// How many generations are known (at most `LINEAGE_GENERATIONS`).
+    known: usize,
+}
+
+impl Lineage {
+    /// Room for `n` particles, nothing known.
+    fn new(n: usize) -> Self {
+        Lineage {
+            generations: vec![vec![0; n]; LINEAGE_GENERATIONS],
+            newest: 0,
+            known: 0,
+        }
+    }
+
+    /// Forget every generation (the masks were replaced).
+    fn clear(&mut self) {
+        self.known = 0;
+    }
+
+    /// A new generation 0: each particle's ancestor row, or each particle its own row
+    /// when there was no resampling.
+    fn push(&mut self, ancestors: Option<&[usize]>) {
+        self.newest = (self.newest + LINEAGE_GENERATIONS - 1) % LINEAGE_GENERATIONS;
+        let g = &mut self.generations[self.newest];
+        match ancestors {
+            Some(a) => {
+                for (d, &a) in g.iter_mut().zip(a) {
+                    *d = a as u32;
+                }
+            }
+            None => {
+                for (n, d) in g.iter_mut().enumerate() {
+                    *d = n as u32;
+                }
+            }
+        }
+        self.known = (self.known + 1).min(LINEAGE_GENERATIONS);
+    }
+
+    /// Generations known.
+    pub(super) fn known(&self) -> usize {
+        self.known
+    }
+
+    /// Generation `g`'s entry `i` (`g < known`).
+    #[inline]
+    pub(super) fn get(&self, g: usize, i: u32) -> u32 {
+        debug_assert!(g < self.known);
+        self.generations[(self.newest + g) % LINEAGE_GENERATIONS][i as usize]
+    }
+
+    /// `self = other` without allocating.
+    fn copy_from(&mut self, other: &Lineage) {
+        for (d, s) in self.generations.iter_mut().zip(&other.generations) {
+            d.copy_from_slice(s);
+        }
+        self.newest = other.newest;
+        self.known = other.known;
+    }
+}
+
 /// The current particles: their masks, families and weights, after `steps` steps.
 #[derive(Debug, Clone)]
 pub(super) struct Particles {
     pub(super) masks: MaskSet,
     pub(super) families: Families,
+    /// The recent resamplings, to relate the families' masks.
+    pub(super) lineage: Lineage,
     /// Normalised log-weights (`log Σ exp = 0`).
     pub(super) log_weights: Vec<f64>,
     /// Normalised weights.
@@ -197,6 +276,7 @@ impl Particles {
         let mut p = Particles {
             masks: MaskSet::new(n, d.div_ceil(64)),
             families: Families::new(n),
+            lineage: Lineage::new(n),
             log_weights: vec![0.0; n],
             weights: vec![0.0; n],
             steps: 0,
@@ -222,9 +302,11 @@ impl Particles {
         self.weights.len()
     }
 
-    /// Uniform weights, every particle its own family.
+    /// Uniform weights, every particle its own family, no lineage (the masks may have
+    /// been replaced).
     pub(super) fn reset_weights(&mut self) {
         let n = self.len();
+        self.lineage.clear();
         self.log_weights.fill(-(n as f64).ln());
         self.weights.fill(1.0 / n as f64);
         self.families.singletons();
@@ -242,6 +324,7 @@ impl Particles {
         }
         std::mem::swap(&mut self.masks, weighted);
         weighted.direct = true;
+        self.lineage.push(ancestors);
         match ancestors {
             Some(ancestors) => {
                 let n = self.len();
@@ -258,6 +341,7 @@ impl Particles {
     pub(super) fn copy_from(&mut self, other: &Particles) {
         self.masks.copy_from(&other.masks);
         self.families.copy_from(&other.families);
+        self.lineage.copy_from(&other.lineage);
         self.log_weights.copy_from_slice(&other.log_weights);
         self.weights.copy_from_slice(&other.weights);
         self.steps = other.steps;

@@ -22,17 +22,21 @@ fn config(n: usize, q: f64, seed: u64) -> FilterConfig {
     }
 }
 
-/// Largest relative error (max |error| / max |prediction|) over 10 steps.
-fn check(widths: &[usize], spec: MaskSpec, q: f64, n: usize, seed: u64) -> f64 {
+/// Largest relative error (max |error| / max |prediction|) over 10 steps, and whether
+/// some step corrected families' bases from their relatives' (evaluating fewer than
+/// there were families).
+fn check(widths: &[usize], spec: MaskSpec, q: f64, n: usize, seed: u64) -> (f64, bool) {
     let model = random_model(seed, widths, spec.clone(), 0.5, Activation::Relu);
     let d = model.mask_dim();
     let n_out = model.n_out();
     let mut f = SmcdFilter::new(model.clone(), config(n, q, seed)).unwrap();
-    let mut worst = 0.0f64;
+    let (mut worst, mut related) = (0.0f64, false);
     for t in 0..10 {
         let x = normals(seed * 100 + t, model.n_in());
         let z = normals(seed * 200 + t, n_out);
+        let families = f.n_families();
         f.step(&x, &z).unwrap();
+        related |= f.evaluated_family_bases().is_some_and(|b| b < families);
         let x64: Vec<f64> = x.iter().map(|&v| f64::from(v)).collect();
         let mut want = Vec::with_capacity(n * n_out);
         for p in 0..n {
@@ -44,7 +48,7 @@ fn check(widths: &[usize], spec: MaskSpec, q: f64, n: usize, seed: u64) -> f64 {
         }
         worst = worst.max(rel_err(f.step_predictions(), &want));
     }
-    worst
+    (worst, related)
 }
 
 #[test]
@@ -55,18 +59,29 @@ fn bf16_particles_match_naive_within_rounding() {
     }
     // Every hidden layer masked (the wide workload's layout), the last only, a mask in the
     // middle only, and the first only (the later layers unmasked); shared ancestors and
-    // fresh masks.
-    let cases: [(&[usize], MaskSpec, f64, usize); 6] = [
-        (&[49, 96, 96, 96, 41], MaskSpec::All, 0.01, 300),
-        // The first mask feeding the output: the output itself is the bf16 product.
-        (&[49, 96, 96, 96, 41], MaskSpec::Last, 0.01, 300),
-        (&[2, 200, 200, 2], MaskSpec::Last, 0.01, 600),
-        (&[49, 96, 96, 96, 41], MaskSpec::All, 0.3, 200),
-        (&[5, 64, 80, 70, 7], MaskSpec::Layers(vec![1]), 0.02, 257),
-        (&[5, 64, 80, 3], MaskSpec::Layers(vec![0]), 0.02, 130),
+    // fresh masks. The last column: whether related families' bases are corrected from
+    // one another's (where the base is a product of more than 64 rows and ancestors are
+    // shared).
+    let cases: [(&[usize], MaskSpec, f64, usize, bool); 6] = [
+        (&[49, 96, 96, 96, 41], MaskSpec::All, 0.01, 300, true),
+        // The first mask feeding the output: the output itself is the bf16 product (of
+        // 41 rows, cheaper than correcting the families from one another).
+        (&[49, 96, 96, 96, 41], MaskSpec::Last, 0.01, 300, false),
+        // Two outputs: masked sums, not a product.
+        (&[2, 200, 200, 2], MaskSpec::Last, 0.01, 600, false),
+        (&[49, 96, 96, 96, 41], MaskSpec::All, 0.3, 200, false),
+        (
+            &[5, 64, 80, 70, 7],
+            MaskSpec::Layers(vec![1]),
+            0.02,
+            257,
+            true,
+        ),
+        (&[5, 64, 80, 3], MaskSpec::Layers(vec![0]), 0.02, 130, true),
     ];
-    for (i, (widths, spec, q, n)) in cases.into_iter().enumerate() {
-        let e = check(widths, spec.clone(), q, n, 10 + i as u64);
+    for (i, (widths, spec, q, n, relates)) in cases.into_iter().enumerate() {
+        let (e, related) = check(widths, spec.clone(), q, n, 10 + i as u64);
+        assert_eq!(related, relates, "{widths:?} {spec:?} q={q}");
         eprintln!("{widths:?} {spec:?} q={q}: relative error {e:.2e}");
         // bf16 keeps 8 significant bits: each layer's inputs and weights are rounded by
         // at most 2^-9 relative, so a few layers' errors stay well under 1.5 % (0.4–0.6 % measured), and an

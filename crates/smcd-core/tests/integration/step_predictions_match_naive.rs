@@ -9,11 +9,18 @@ use crate::common;
 use common::{naive_forward, normals, random_model, rel_err};
 use smcd_core::{Activation, FilterConfig, MaskSpec, SmcdFilter};
 
-fn check(widths: &[usize], spec: MaskSpec, q: f64, n: usize, seed: u64) -> usize {
+/// What a run met: the fewest families at a step, and whether some step evaluated fewer
+/// families' bases than there were families (the others corrected from a relative's).
+struct Met {
+    min_families: usize,
+    related: bool,
+}
+
+fn check(widths: &[usize], spec: MaskSpec, q: f64, n: usize, seed: u64) -> Met {
     check_at(widths, spec, q, n, seed, 0.2)
 }
 
-fn check_at(widths: &[usize], spec: MaskSpec, q: f64, n: usize, seed: u64, sigma: f64) -> usize {
+fn check_at(widths: &[usize], spec: MaskSpec, q: f64, n: usize, seed: u64, sigma: f64) -> Met {
     let model = random_model(seed, widths, spec.clone(), 0.5, Activation::Relu);
     let d = model.mask_dim();
     let n_out = model.n_out();
@@ -26,11 +33,14 @@ fn check_at(widths: &[usize], spec: MaskSpec, q: f64, n: usize, seed: u64, sigma
     };
     let mut f = SmcdFilter::new(model.clone(), cfg).unwrap();
     let mut min_families = n;
+    let mut related = false;
     for t in 0..12 {
-        min_families = min_families.min(f.n_families());
+        let families = f.n_families();
+        min_families = min_families.min(families);
         let x = normals(seed * 100 + t, model.n_in());
         let z = normals(seed * 200 + t, n_out);
         f.step(&x, &z).unwrap();
+        related |= f.evaluated_family_bases().is_some_and(|b| b < families);
         let x64: Vec<f64> = x.iter().map(|&v| f64::from(v)).collect();
         let mut want = Vec::with_capacity(n * n_out);
         let mut mmse = vec![0.0f64; d];
@@ -58,19 +68,29 @@ fn check_at(widths: &[usize], spec: MaskSpec, q: f64, n: usize, seed: u64, sigma
             );
         }
     }
-    min_families
+    Met {
+        min_families,
+        related,
+    }
 }
 
 #[test]
 fn last_layout_with_shared_ancestors() {
-    let fams = check(&[2, 200, 200, 2], MaskSpec::Last, 0.01, 600, 1);
-    assert!(fams < 600, "resampling never produced shared ancestors");
+    let met = check(&[2, 200, 200, 2], MaskSpec::Last, 0.01, 600, 1);
+    assert!(
+        met.min_families < 600,
+        "resampling never produced shared ancestors"
+    );
 }
 
 #[test]
 fn all_layout_with_shared_ancestors() {
-    let fams = check(&[2, 150, 150, 3], MaskSpec::All, 0.01, 500, 2);
-    assert!(fams < 500);
+    // The base is a hidden layer's product: related families are corrected from one
+    // another's bases (150 rows: blocks of 128 and 22; 300: 128, 128 and 44).
+    let met = check(&[2, 150, 150, 3], MaskSpec::All, 0.01, 500, 2);
+    assert!(met.min_families < 500 && met.related);
+    let met = check_at(&[3, 120, 300, 4], MaskSpec::All, 0.01, 400, 22, 1.0);
+    assert!(met.min_families < 400 && met.related);
 }
 
 #[test]
@@ -87,6 +107,8 @@ fn deep_network_first_layer_masked_with_shared_ancestors() {
 #[test]
 fn high_flip_probability_takes_the_direct_path() {
     check(&[2, 64, 64, 2], MaskSpec::All, 0.3, 300, 4);
+    // A hidden base of 200 rows: its product in two blocks (128 and 72).
+    check(&[2, 64, 200, 2], MaskSpec::All, 0.3, 300, 21);
     check(&[2, 64, 64, 2], MaskSpec::Last, 0.3, 300, 5);
 }
 
@@ -99,9 +121,14 @@ fn wide_output_layers_take_the_active_gemm() {
     check(&[49, 1024, 41], MaskSpec::Last, 0.3, 300, 6);
     check(&[8, 1024, 16], MaskSpec::Last, 0.3, 300, 19);
     check(&[8, 1024, 80], MaskSpec::Last, 0.3, 300, 7);
-    // Shared ancestors with wide inputs and outputs.
-    let fams = check(&[49, 256, 256, 41], MaskSpec::Last, 0.01, 400, 8);
-    assert!(fams < 400, "resampling never produced shared ancestors");
+    // Shared ancestors with wide inputs and outputs, and weights spread enough (σ = 3)
+    // that many families survive, related ones among them.
+    let met = check_at(&[49, 256, 256, 41], MaskSpec::Last, 0.01, 400, 8, 3.0);
+    assert!(
+        met.min_families < 400,
+        "resampling never produced shared ancestors"
+    );
+    assert!(met.related, "no family corrected from a relative's base");
 }
 
 /// Output widths on each side of the engine's thresholds, with shared ancestors: up to
@@ -124,7 +151,7 @@ fn small_output_widths_with_shared_ancestors() {
         (&[5, 96, 64][..], 16),
         (&[5, 96, 65][..], 17),
     ] {
-        let fams = check(widths, MaskSpec::Last, 0.01, 400, seed);
+        let fams = check(widths, MaskSpec::Last, 0.01, 400, seed).min_families;
         assert!(
             fams < 400,
             "{widths:?}: resampling never produced shared ancestors"
@@ -138,7 +165,7 @@ fn small_output_widths_with_shared_ancestors() {
 #[test]
 fn wide_network_with_spread_weights() {
     for (spec, seed) in [(MaskSpec::Last, 4), (MaskSpec::All, 5)] {
-        let fams = check_at(&[49, 64, 64, 64, 41], spec.clone(), 0.01, 400, seed, 8.0);
+        let fams = check_at(&[49, 64, 64, 64, 41], spec.clone(), 0.01, 400, seed, 8.0).min_families;
         assert!(
             fams < 400 && fams > 40,
             "{spec:?}: {fams} families at the fewest"

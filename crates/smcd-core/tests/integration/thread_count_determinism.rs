@@ -133,3 +133,31 @@ fn wide_network_with_spread_weights_bit_identical() {
         }
     }
 }
+
+/// Hidden layers wider than a block of rows (300 = 128 + 128 + 44), so that the families'
+/// bases are evaluated and corrected block by block, with spread weights (families many
+/// and related): 1, 2 and 8 threads.
+#[test]
+fn blocks_of_rows_bit_identical() {
+    let one = run_on(
+        1,
+        &[2, 160, 300, 3],
+        1.0,
+        MaskSpec::All,
+        Resampling::Systematic,
+        1.0,
+    );
+    let ess = f64::from_bits(one.ess);
+    assert!(ess > 20.0, "the weights did not stay spread (ESS {ess})");
+    for threads in [2, 8] {
+        let other = run_on(
+            threads,
+            &[2, 160, 300, 3],
+            1.0,
+            MaskSpec::All,
+            Resampling::Systematic,
+            1.0,
+        );
+        assert!(one == other, "1 thread and {threads} threads differ");
+    }
+}

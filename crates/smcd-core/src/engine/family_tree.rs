@@ -1,0 +1,473 @@
+//! Which families' bases are evaluated and which are corrected from another's.
+//!
+//! After a resampling the families are the distinct ancestors, and those are related:
+//! two that descend from one particle of a few steps back differ only in the bits their
+//! transitions flipped since (about `2 g q w` bits for a common ancestor `g` steps back),
+//! while evaluating a base reads every active unit. So the first family of each group
+//! with a common ancestor (a *root*, where none is found) is evaluated, and each other
+//! family starts from the base of the first family sharing its nearest ancestor and is
+//! corrected by `± fold_j W[:, j]` at each active bit where their masks differ. The
+//! differences come from the masks themselves, so the lineage only picks which family to
+//! start from: a wrong or missing one costs time, never a value.
+//!
+//! Family `f`'s reference `r` is the first family (lowest index) in its group at the
+//! lowest level `l` where `f` is not itself the first; `r` is then the first of its own
+//! groups up to level `l`, so its reference is at a higher level, or it is a root. The
+//! bases are evaluated in *stages*: the roots, then the families referring at the top
+//! level, down to level 1 (siblings), each stage's references already computed. Slots
+//! hold the bases in that order, so each stage writes one contiguous range.
+
+use crate::kernels::with_simd;
+use crate::mlp::MaskEntry;
+
+use super::chunk::{ChunkMasks, Families};
+
+/// Levels of common ancestors looked for (the grandparents' generation is level 2).
+pub(super) const MAX_LEVELS: usize = 4;
+
+/// The least cost of a correction from a reference, in units evaluated (see
+/// [`FamilyTree::build`]): it bounds the differences kept.
+pub(super) const MIN_FLIP_COST: usize = 8;
+
+/// No family (an unset group, or a root's reference).
+const NONE: u32 = u32::MAX;
+
+/// The families' evaluation order and references at one input.
+#[derive(Debug, Default)]
+pub(super) struct FamilyTree {
+    /// Family `f`'s slot in the bases.
+    slot_of: Vec<u32>,
+    /// The family in each slot.
+    family_at: Vec<u32>,
+    /// The slot of each slot's reference ([`NONE`] for a root).
+    reference: Vec<u32>,
+    /// Where each stage's slots end: the roots, then levels `MAX_LEVELS ..= 1`.
+    stage_ends: [usize; MAX_LEVELS + 1],
+    /// Scratch: each family's ancestor at each level, and the first family of each
+    /// ancestor at each level (all [`NONE`] between builds).
+    keys: Vec<u32>,
+    first_of: Vec<u32>,
+    /// Scratch: each family's stage (0: root, else its level) and reference family.
+    stage: Vec<u8>,
+    ref_family: Vec<u32>,
+    /// The bits where each slot's mask differs from its reference's, at active units, in
+    /// increasing bit: `bit << 1 | value`, slot `s`'s from `flip_start[s]` to
+    /// `flip_start[s + 1]` (none for a root).
+    flips: Vec<u32>,
+    flip_start: Vec<u32>,
+}
+
+impl FamilyTree {
+    /// Room for up to `n` families with ancestor ids below `n`, over a first masked
+    /// activation of `width` units.
+    pub(super) fn new(n: usize, width: usize) -> Self {
+        FamilyTree {
+            // Within the budget of every family's differences: never grown.
+            flips: Vec::with_capacity(n * (width / MIN_FLIP_COST + 1)),
+            flip_start: vec![0; n + 1],
+            slot_of: vec![0; n],
+            family_at: vec![0; n],
+            reference: vec![NONE; n],
+            stage_ends: [0; MAX_LEVELS + 1],
+            keys: vec![0; n * MAX_LEVELS],
+            first_of: vec![NONE; n * MAX_LEVELS],
+            stage: vec![0; n],
+            ref_family: vec![NONE; n],
+        }
+    }
+
+    /// Relate `families`: each one's reference, if it has one whose mask differs from
+    /// its own in few enough of the `active_bits` (the active units' bits of the first
+    /// masked activation, in mask words): at most `active / flip_cost` of them, a
+    /// correction costing about `flip_cost` units of an evaluation (at least
+    /// [`MIN_FLIP_COST`]; `None`: every family a root). Then the slots in stage order.
+    pub(super) fn build(
+        &mut self,
+        families: &Families<'_>,
+        flip_cost: Option<usize>,
+        active_bits: &[u64],
+        active: usize,
+    ) {
+        // Under the CPU's vector features (the popcounts, the bit scans).
+        with_simd(
+            #[inline(always)]
+            || self.build_here(families, flip_cost, active_bits, active),
+        );
+    }
+
+    #[inline(always)]
+    fn build_here(
+        &mut self,
+        families: &Families<'_>,
+        flip_cost: Option<usize>,
+        active_bits: &[u64],
+        active: usize,
+    ) {
+        let count = families.count;
+        let levels = if flip_cost.is_some() {
+            families.generations.saturating_sub(1).min(MAX_LEVELS)
+        } else {
+            0
+        };
+        let n = self.slot_of.len();
+        debug_assert!(count <= n);
+        if levels == 0 {
+            for f in 0..count {
+                (self.slot_of[f], self.family_at[f]) = (f as u32, f as u32);
+                self.reference[f] = NONE;
+            }
+            self.stage_ends = [count; MAX_LEVELS + 1];
+            self.flips.clear();
+            self.flip_start[..=count].fill(0);
+            return;
+        }
+        let keys = &mut self.keys[..count * MAX_LEVELS];
+        for f in (0..count).filter(|_| levels > 0) {
+            let mut a = (families.origin)(f);
+            for l in 0..levels {
+                a = (families.parent)(l + 1, a);
+                debug_assert!((a as usize) < n);
+                keys[f * MAX_LEVELS + l] = a;
+            }
+        }
+        for l in 0..levels {
+            let first = &mut self.first_of[l * n..(l + 1) * n];
+            for f in 0..count {
+                let k = keys[f * MAX_LEVELS + l] as usize;
+                if first[k] == NONE {
+                    first[k] = f as u32;
+                }
+            }
+        }
+        let budget = active / flip_cost.unwrap_or(usize::MAX).max(MIN_FLIP_COST);
+        for f in 0..count {
+            let (mut stage, mut r) = (0u8, NONE);
+            for l in 0..levels {
+                let g = self.first_of[l * n + keys[f * MAX_LEVELS + l] as usize];
+                if g != f as u32 {
+                    (stage, r) = (l as u8 + 1, g);
+                    break;
+                }
+            }
+            if r != NONE {
+                let (own, other) = ((families.mask)(f), (families.mask)(r as usize));
+                if differing(own, other, active_bits) > budget {
+                    (stage, r) = (0, NONE);
+                }
+            }
+            self.stage[f] = stage;
+            self.ref_family[f] = r;
+        }
+        for l in 0..levels {
+            let first = &mut self.first_of[l * n..(l + 1) * n];
+            for f in 0..count {
+                first[keys[f * MAX_LEVELS + l] as usize] = NONE;
+            }
+        }
+        // Slots: the roots, then the stages from the top level down, each in family order.
+        let mut next = 0;
+        for (i, stage) in std::iter::once(0)
+            .chain((1..=MAX_LEVELS as u8).rev())
+            .enumerate()
+        {
+            for f in 0..count {
+                if self.stage[f] == stage {
+                    self.slot_of[f] = next as u32;
+                    self.family_at[next] = f as u32;
+                    next += 1;
+                }
+            }
+            self.stage_ends[i] = next;
+        }
+        self.flips.clear();
+        for s in 0..count {
+            self.flip_start[s] = self.flips.len() as u32;
+            let r = self.ref_family[self.family_at[s] as usize];
+            self.reference[s] = if r == NONE {
+                NONE
+            } else {
+                self.slot_of[r as usize]
+            };
+            if r != NONE {
+                let own = (families.mask)(self.family_at[s] as usize);
+                let other = (families.mask)(r as usize);
+                for (w, ((&x, &y), &m)) in own.iter().zip(other).zip(active_bits).enumerate() {
+                    let mut d = (x ^ y) & m;
+                    while d != 0 {
+                        let b = d.trailing_zeros();
+                        self.flips
+                            .push(((w as u32 * 64 + b) << 1) | ((x >> b) & 1) as u32);
+                        d &= d - 1;
+                    }
+                }
+            }
+        }
+        self.flip_start[count] = self.flips.len() as u32;
+    }
+
+    /// Slot `s`'s differences from its reference (`bit << 1 | value`, increasing bit).
+    #[inline]
+    pub(super) fn flips(&self, s: usize) -> &[u32] {
+        &self.flips[self.flip_start[s] as usize..self.flip_start[s + 1] as usize]
+    }
+
+    /// Family `f`'s slot.
+    #[inline]
+    pub(super) fn slot_of(&self, f: usize) -> usize {
+        self.slot_of[f] as usize
+    }
+
+    /// The family in slot `s`.
+    #[inline]
+    pub(super) fn family_at(&self, s: usize) -> usize {
+        self.family_at[s] as usize
+    }
+
+    /// Slot `s`'s reference slot (not for a root).
+    #[inline]
+    pub(super) fn reference(&self, s: usize) -> usize {
+        debug_assert!(self.reference[s] != NONE);
+        self.reference[s] as usize
+    }
+
+    /// The stages' slot ranges: the roots first, then the stages whose references lie in
+    /// the ranges before them (empty ones included).
+    pub(super) fn stages(&self) -> impl Iterator<Item = std::ops::Range<usize>> + '_ {
+        (0..=MAX_LEVELS).map(|i| {
+            let start = if i == 0 { 0 } else { self.stage_ends[i - 1] };
+            start..self.stage_ends[i]
+        })
+    }
+}
+
+/// The bits set in `a ^ b` and in `active_bits`.
+fn differing(a: &[u64], b: &[u64], active_bits: &[u64]) -> usize {
+    a.iter()
+        .zip(b)
+        .zip(active_bits)
+        .map(|((&x, &y), &m)| ((x ^ y) & m).count_ones() as usize)
+        .sum()
+}
+
+/// The active units' bits of the first masked activation `first` (`fold_j ≠ 0` for the
+/// listed `active` units) in mask words, into `bits` (cleared first).
+pub(super) fn active_bits(first: &MaskEntry, active: &[u32], bits: &mut [u64]) {
+    bits.fill(0);
+    for &j in active {
+        let i = first.offset + j as usize;
+        bits[i >> 6] |= 1 << (i & 63);
+    }
+}
+
+/// A stage's families as a chunk whose "transition" flips each family's mask from its
+/// reference's to its own, at the active bits where they differ, so that the particles'
+/// corrections ([`super::corrections::Corrections::apply`]) correct a copy of the
+/// reference's base into the family's.
+pub(super) struct Differences<'a, 'm> {
+    /// The stage's first slot in this chunk, and how many.
+    pub(super) first: usize,
+    pub(super) count: usize,
+    pub(super) tree: &'a FamilyTree,
+    pub(super) families: &'a Families<'m>,
+}
+
+impl ChunkMasks for Differences<'_, '_> {
+    const MOVES: bool = true;
+
+    fn count(&self) -> usize {
+        self.count
+    }
+
+    #[inline(always)]
+    fn transition(&mut self, mut on_flip: impl FnMut(usize, usize, bool)) {
+        for k in 0..self.count {
+            for &e in self.tree.flips(self.first + k) {
+                on_flip(k, (e >> 1) as usize, e & 1 == 1);
+            }
+        }
+    }
+
+    fn mask(&self, k: usize) -> &[u64] {
+        (self.families.mask)(self.tree.family_at(self.first + k))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::Rng;
+
+    /// A random lineage of `n` particles over `gens` generations (few ancestors each, so
+    /// that families share them), `count` families with distinct origins, and masks of
+    /// `words` words descending along it: each generation flips a few bits of its
+    /// ancestor's (so related families differ in few bits), one family in five given a
+    /// mask of its own.
+    struct Case {
+        origins: Vec<u32>,
+        parents: Vec<Vec<u32>>,
+        masks: Vec<Vec<u64>>,
+    }
+
+    fn case(rng: &mut Rng, n: usize, count: usize, gens: usize, words: usize) -> Case {
+        let parents: Vec<Vec<u32>> = (0..gens)
+            .map(|_| (0..n).map(|_| rng.below(n as u64 / 6 + 1) as u32).collect())
+            .collect();
+        let mut origins: Vec<u32> = (0..n as u32).collect();
+        for i in 0..n {
+            origins.swap(i, i + rng.below((n - i) as u64) as usize);
+        }
+        origins.truncate(count);
+        // The masks of the oldest generation's ids, then each generation's from its
+        // parent's with two flipped bits.
+        let random_mask = |rng: &mut Rng| (0..words).map(|_| rng.next_u64()).collect::<Vec<_>>();
+        let mut masks: Vec<Vec<u64>> = (0..n).map(|_| random_mask(rng)).collect();
+        for g in (1..gens).rev() {
+            masks = (0..n)
+                .map(|a| {
+                    let mut m = masks[parents[g][a] as usize].clone();
+                    for _ in 0..2 {
+                        let b = rng.below(words as u64 * 64) as usize;
+                        m[b / 64] ^= 1 << (b % 64);
+                    }
+                    m
+                })
+                .collect();
+        }
+        let masks = origins
+            .iter()
+            .enumerate()
+            .map(|(f, &a)| {
+                if f % 5 == 4 {
+                    random_mask(rng)
+                } else {
+                    masks[a as usize].clone()
+                }
+            })
+            .collect();
+        Case {
+            origins,
+            parents,
+            masks,
+        }
+    }
+
+    /// The tree against its definition computed by hand: each family's reference is the
+    /// lowest-indexed family sharing its ancestor at the lowest level where it is not the
+    /// lowest itself, unless their masks differ in more active bits than the budget (then,
+    /// as without a relative, a root); slots are the roots, then the stages from the top
+    /// level down, each in family order; every reference sits in an earlier stage; and
+    /// the differences it corrects are exactly the active bits where the masks differ,
+    /// each with its family's value, in increasing family and bit order.
+    #[test]
+    fn families_refer_to_the_first_relative_at_the_nearest_level() {
+        let mut rng = Rng::from_seed(5);
+        let (n, words) = (300, 3);
+        let first = MaskEntry {
+            layer: 0,
+            width: 150,
+            offset: 0,
+        };
+        let active: Vec<u32> = (0..150).filter(|j| j % 3 != 1).collect();
+        let mut bits = vec![0u64; words];
+        active_bits(&first, &active, &mut bits);
+        assert_eq!(
+            (0..words * 64)
+                .filter(|&i| bits[i / 64] >> (i % 64) & 1 == 1)
+                .count(),
+            active.len()
+        );
+        let mut tree = FamilyTree::new(n, 150);
+        for (round, (count, gens, cost)) in [
+            (120, 5, Some(8)),
+            (300, 5, Some(8)),
+            (120, 3, Some(8)),
+            (120, 1, Some(8)),
+            (40, 5, None),
+            (200, 9, Some(8)),
+            (200, 5, Some(40)),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let c = case(&mut rng, n, count, gens.min(MAX_LEVELS + 1), words);
+            let mask = |s: usize| &c.masks[s][..];
+            let origin = |s: usize| c.origins[s];
+            let parent = |g: usize, a: u32| c.parents[g][a as usize];
+            let families = Families {
+                count,
+                mask: &mask,
+                generations: gens,
+                origin: &origin,
+                parent: &parent,
+            };
+            tree.build(&families, cost, &bits, active.len());
+
+            let levels = if cost.is_some() {
+                (gens - 1).min(MAX_LEVELS)
+            } else {
+                0
+            };
+            let key =
+                |f: usize, l: usize| (1..=l).fold(c.origins[f], |a, g| c.parents[g][a as usize]);
+            let budget = active.len() / cost.unwrap_or(1);
+            let want: Vec<(usize, Option<usize>)> = (0..count)
+                .map(|f| {
+                    for l in 1..=levels {
+                        let g = (0..count).find(|&g| key(g, l) == key(f, l)).unwrap();
+                        if g != f {
+                            let d = differing(&c.masks[f], &c.masks[g], &bits);
+                            return if d > budget { (0, None) } else { (l, Some(g)) };
+                        }
+                    }
+                    (0, None)
+                })
+                .collect();
+            let mut order = Vec::new();
+            for stage in std::iter::once(0).chain((1..=MAX_LEVELS).rev()) {
+                order.extend((0..count).filter(|&f| want[f].0 == stage));
+            }
+            let stages: Vec<_> = tree.stages().collect();
+            assert_eq!(stages.len(), MAX_LEVELS + 1);
+            assert_eq!(stages.last().unwrap().end, count, "round {round}");
+            let roots = stages[0].len();
+            assert_eq!(roots, want.iter().filter(|w| w.1.is_none()).count());
+            if cost.is_some() && gens > 1 {
+                assert!(roots < count, "round {round}: nothing related");
+            }
+            for (s, &f) in order.iter().enumerate() {
+                assert_eq!(tree.family_at(s), f, "round {round} slot {s}");
+                assert_eq!(tree.slot_of(f), s);
+                if let Some(g) = want[f].1 {
+                    let r = tree.reference(s);
+                    assert_eq!(tree.family_at(r), g, "round {round} family {f}");
+                    let own = stages.iter().position(|st| st.contains(&s)).unwrap();
+                    assert!(stages[..own].iter().any(|st| st.contains(&r)));
+                }
+            }
+            // The differences of the last stage with any slots.
+            let Some(stage) = stages[1..].iter().rev().find(|s| !s.is_empty()) else {
+                continue;
+            };
+            let mut diffs = Differences {
+                first: stage.start,
+                count: stage.len(),
+                tree: &tree,
+                families: &families,
+            };
+            let mut got = Vec::new();
+            diffs.transition(|k, pos, on| got.push((k, pos, on)));
+            let mut want_flips = Vec::new();
+            for k in 0..stage.len() {
+                let f = tree.family_at(stage.start + k);
+                let g = tree.family_at(tree.reference(stage.start + k));
+                for &j in &active {
+                    let (a, b) = (c.masks[f][j as usize / 64], c.masks[g][j as usize / 64]);
+                    if (a ^ b) >> (j % 64) & 1 == 1 {
+                        want_flips.push((k, j as usize, a >> (j % 64) & 1 == 1));
+                    }
+                }
+            }
+            assert_eq!(got, want_flips, "round {round}");
+        }
+    }
+}

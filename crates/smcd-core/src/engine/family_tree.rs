@@ -104,6 +104,13 @@ impl FamilyTree {
         active: usize,
     ) {
         let count = families.count;
+        // Only the words that hold active bits (those of the first masked activation).
+        let w0 = active_bits.iter().position(|&w| w != 0).unwrap_or(0);
+        let w1 = active_bits
+            .iter()
+            .rposition(|&w| w != 0)
+            .map_or(w0, |w| w + 1);
+        let (active_bits, words) = (&active_bits[w0..w1], w0..w1);
         let levels = if flip_cost.is_some() {
             families.generations.saturating_sub(1).min(MAX_LEVELS)
         } else {
@@ -151,7 +158,7 @@ impl FamilyTree {
             }
             if r != NONE {
                 let (own, other) = ((families.mask)(f), (families.mask)(r as usize));
-                if differing(own, other, active_bits) > budget {
+                if differing(&own[words.clone()], &other[words.clone()], active_bits) > budget {
                     (stage, r) = (0, NONE);
                 }
             }
@@ -191,7 +198,9 @@ impl FamilyTree {
             if r != NONE {
                 let own = (families.mask)(self.family_at[s] as usize);
                 let other = (families.mask)(r as usize);
-                for (w, ((&x, &y), &m)) in own.iter().zip(other).zip(active_bits).enumerate() {
+                let pairs = own[words.clone()].iter().zip(&other[words.clone()]);
+                for (w, ((&x, &y), &m)) in pairs.zip(active_bits).enumerate() {
+                    let w = w0 + w;
                     let mut d = (x ^ y) & m;
                     while d != 0 {
                         let b = d.trailing_zeros();

@@ -196,10 +196,72 @@ impl ActiveColumns {
     }
 }
 
+/// The weights of the layers after the base that are matrix products, by blocks of
+/// [`ROW_BLOCK`] rows: block `b` of layer `l` (rows `b · ROW_BLOCK ..`, fewer in the last)
+/// column-major and contiguous, so that each of its products packs a few hundred KB from
+/// cache (1024 × 1024 × 128 on one thread: 50 G multiply-adds/s from the row-major
+/// weights as one product, 63 by blocks).
+#[derive(Debug, Default)]
+pub(super) struct LaterWeights {
+    /// Per layer (empty where the layer is not such a product).
+    layers: Vec<Vec<f32>>,
+}
+
+impl LaterWeights {
+    /// For the layers after `from` of `model` (the base's layer).
+    pub(super) fn new(model: &MaskedMlp, from: usize) -> Self {
+        let n_layers = model.layers.len();
+        let layers = (0..n_layers)
+            .map(|l| {
+                let layer = &model.layers[l];
+                if l <= from || (l == n_layers - 1 && layer.n_out <= NARROW_OUTPUT) {
+                    return Vec::new();
+                }
+                let (rows, cols) = (layer.n_out, layer.n_in);
+                let mut w = vec![0.0; rows * cols];
+                for b in 0..rows.div_ceil(ROW_BLOCK) {
+                    let r = b * ROW_BLOCK..rows.min((b + 1) * ROW_BLOCK);
+                    let block = &mut w[r.start * cols..r.end * cols];
+                    for (i, o) in r.clone().enumerate() {
+                        for j in 0..cols {
+                            block[j * r.len() + i] = layer.weight[o * cols + j];
+                        }
+                    }
+                }
+                w
+            })
+            .collect();
+        LaterWeights { layers }
+    }
+
+    /// `dst = W_l · act` for `count` columns (`dst`: `n_out × count`, `act`: `n_in ×
+    /// count`, column per particle), block by block.
+    fn product(&self, model: &MaskedMlp, l: usize, act: &[f32], count: usize, dst: &mut [f32]) {
+        let (rows, cols) = (model.layers[l].n_out, model.layers[l].n_in);
+        let w = &self.layers[l];
+        for b in 0..rows.div_ceil(ROW_BLOCK) {
+            let r = b * ROW_BLOCK..rows.min((b + 1) * ROW_BLOCK);
+            gemm(
+                MatMut::from_column_major_slice_mut(&mut dst[..rows * count], rows, count)
+                    .submatrix_mut(r.start, 0, r.len(), count),
+                Accum::Replace,
+                MatRef::from_column_major_slice(&w[r.start * cols..r.end * cols], r.len(), cols),
+                MatRef::from_column_major_slice(&act[..cols * count], cols, count),
+                Par::Seq,
+            );
+        }
+    }
+}
+
+/// The most outputs of an output layer computed as dot products (fewer rows than a
+/// matrix product pays for).
+const NARROW_OUTPUT: usize = 8;
+
 /// From the pre-activations without bias of layer `from` (`s.act`, `width × count`) to the
 /// outputs in `preds` (`n_out × count`), each particle's later masks from `masks(k)`.
 pub(super) fn later_layers<'m>(
     model: &MaskedMlp,
+    weights: &LaterWeights,
     from: usize,
     masks: impl Fn(usize) -> &'m [u64],
     count: usize,
@@ -252,7 +314,7 @@ pub(super) fn later_layers<'m>(
             }
         }
         let nl = &model.layers[l + 1];
-        if l + 1 == n_layers - 1 && nl.n_out <= 8 {
+        if l + 1 == n_layers - 1 && nl.n_out <= NARROW_OUTPUT {
             // A narrow output layer: dot products beat a matrix product with few rows.
             for (y, col) in preds
                 .chunks_exact_mut(nl.n_out)
@@ -265,16 +327,12 @@ pub(super) fn later_layers<'m>(
             }
             return;
         }
-        gemm(
-            MatMut::from_column_major_slice_mut(
-                &mut s.act_next[..nl.n_out * count],
-                nl.n_out,
-                count,
-            ),
-            Accum::Replace,
-            nl.w(),
-            MatRef::from_column_major_slice(&s.act[..width * count], width, count),
-            Par::Seq,
+        weights.product(
+            model,
+            l + 1,
+            &s.act[..width * count],
+            count,
+            &mut s.act_next,
         );
         std::mem::swap(&mut s.act, &mut s.act_next);
         l += 1;

@@ -48,7 +48,7 @@ use crate::team::{
 use chunk::ChunkScratch;
 use corrections::{Corrections, Terms, add_pieces};
 use family_tree::{Differences, FamilyTree};
-use gemm::{ActiveColumns, later_layers};
+use gemm::{ActiveColumns, LaterWeights, later_layers};
 use prefix::Prefix;
 use tables::Tables;
 
@@ -134,6 +134,8 @@ pub(crate) struct Engine {
     family_bases: Vec<f32>,
     /// Which families' bases are evaluated, and which corrected from another's.
     tree: FamilyTree,
+    /// The f32 later layers' weights by blocks of rows (none under bf16).
+    later: LaterWeights,
     /// The active units' bits in mask words (see [`family_tree::active_bits`]).
     active_bits: Vec<u64>,
     /// A chunk of roots' bits at the active units, for their product by blocks of rows
@@ -207,6 +209,11 @@ impl Engine {
             evaluation: Evaluation::EachParticle,
             family_bases: vec![0.0; n_particles * rows],
             tree: FamilyTree::new(n_particles, width),
+            later: if precision == Precision::Bf16 && !base_is_output {
+                LaterWeights::default()
+            } else {
+                LaterWeights::new(model, k0 + 1)
+            },
             active_bits: vec![0; model.mask_dim().div_ceil(64)],
             root_rhs: if base_is_output && rows <= TABLE_MAX_OUTPUTS {
                 Vec::new()
@@ -424,7 +431,15 @@ impl Engine {
         if let Some(b) = &self.bf16 {
             return b.run(model, masks, count, preds, s);
         }
-        later_layers(model, self.first.layer + 1, masks, count, preds, s);
+        later_layers(
+            model,
+            &self.later,
+            self.first.layer + 1,
+            masks,
+            count,
+            preds,
+            s,
+        );
     }
 
     /// Each family's base into its slot of `family_bases`: the roots' evaluated, chunk by

@@ -91,6 +91,8 @@ fn all_layout_with_shared_ancestors() {
     assert!(met.min_families < 500 && met.related);
     let met = check_at(&[3, 120, 300, 4], MaskSpec::All, 0.01, 400, 22, 1.0);
     assert!(met.min_families < 400 && met.related);
+    let met = check_at(&[3, 64, 64, 200, 9], MaskSpec::All, 0.01, 400, 24, 1.0);
+    assert!(met.min_families < 400 && met.related);
 }
 
 #[test]
@@ -107,8 +109,10 @@ fn deep_network_first_layer_masked_with_shared_ancestors() {
 #[test]
 fn high_flip_probability_takes_the_direct_path() {
     check(&[2, 64, 64, 2], MaskSpec::All, 0.3, 300, 4);
-    // A hidden base of 200 rows: its product in two blocks (128 and 72).
+    // A hidden base of 200 rows: its product in two blocks (128 and 72); a later hidden
+    // layer of 200 and an output of 9, each a product by blocks of rows.
     check(&[2, 64, 200, 2], MaskSpec::All, 0.3, 300, 21);
+    check(&[3, 64, 64, 200, 9], MaskSpec::All, 0.3, 300, 23);
     check(&[2, 64, 64, 2], MaskSpec::Last, 0.3, 300, 5);
 }
 

@@ -50,9 +50,9 @@ pub(super) struct FamilyTree {
     /// Scratch: each family's stage (0: root, else its level) and reference family.
     stage: Vec<u8>,
     ref_family: Vec<u32>,
-    /// The bits where each slot's mask differs from its reference's, at active units, in
-    /// increasing bit: `bit << 1 | value`, slot `s`'s from `flip_start[s]` to
-    /// `flip_start[s + 1]` (none for a root).
+    /// The bits where each family's mask differs from its reference's, at active units,
+    /// in increasing bit: `bit << 1 | value`, family `f`'s from `flip_start[f]` to
+    /// `flip_start[f + 1]` (none for a root).
     flips: Vec<u32>,
     flip_start: Vec<u32>,
 }
@@ -147,6 +147,7 @@ impl FamilyTree {
             }
         }
         let budget = active / flip_cost.unwrap_or(usize::MAX).max(MIN_FLIP_COST);
+        self.flips.clear();
         for f in 0..count {
             let (mut stage, mut r) = (0u8, NONE);
             for l in 0..levels {
@@ -156,15 +157,31 @@ impl FamilyTree {
                     break;
                 }
             }
+            // The differences in one pass, dropped (a root after all) past the budget.
+            let start = self.flips.len();
+            self.flip_start[f] = start as u32;
             if r != NONE {
                 let (own, other) = ((families.mask)(f), (families.mask)(r as usize));
-                if differing(&own[words.clone()], &other[words.clone()], active_bits) > budget {
-                    (stage, r) = (0, NONE);
+                let pairs = own[words.clone()].iter().zip(&other[words.clone()]);
+                for (w, ((&x, &y), &m)) in pairs.zip(active_bits).enumerate() {
+                    let mut d = (x ^ y) & m;
+                    if self.flips.len() - start + d.count_ones() as usize > budget {
+                        self.flips.truncate(start);
+                        (stage, r) = (0, NONE);
+                        break;
+                    }
+                    let w = (w0 + w) as u32;
+                    while d != 0 {
+                        let b = d.trailing_zeros();
+                        self.flips.push(((w * 64 + b) << 1) | ((x >> b) & 1) as u32);
+                        d &= d - 1;
+                    }
                 }
             }
             self.stage[f] = stage;
             self.ref_family[f] = r;
         }
+        self.flip_start[count] = self.flips.len() as u32;
         for l in 0..levels {
             let first = &mut self.first_of[l * n..(l + 1) * n];
             for f in 0..count {
@@ -186,38 +203,21 @@ impl FamilyTree {
             }
             self.stage_ends[i] = next;
         }
-        self.flips.clear();
         for s in 0..count {
-            self.flip_start[s] = self.flips.len() as u32;
             let r = self.ref_family[self.family_at[s] as usize];
             self.reference[s] = if r == NONE {
                 NONE
             } else {
                 self.slot_of[r as usize]
             };
-            if r != NONE {
-                let own = (families.mask)(self.family_at[s] as usize);
-                let other = (families.mask)(r as usize);
-                let pairs = own[words.clone()].iter().zip(&other[words.clone()]);
-                for (w, ((&x, &y), &m)) in pairs.zip(active_bits).enumerate() {
-                    let w = w0 + w;
-                    let mut d = (x ^ y) & m;
-                    while d != 0 {
-                        let b = d.trailing_zeros();
-                        self.flips
-                            .push(((w as u32 * 64 + b) << 1) | ((x >> b) & 1) as u32);
-                        d &= d - 1;
-                    }
-                }
-            }
         }
-        self.flip_start[count] = self.flips.len() as u32;
     }
 
     /// Slot `s`'s differences from its reference (`bit << 1 | value`, increasing bit).
     #[inline]
     pub(super) fn flips(&self, s: usize) -> &[u32] {
-        &self.flips[self.flip_start[s] as usize..self.flip_start[s + 1] as usize]
+        let f = self.family_at[s] as usize;
+        &self.flips[self.flip_start[f] as usize..self.flip_start[f + 1] as usize]
     }
 
     /// Family `f`'s slot.
@@ -247,15 +247,6 @@ impl FamilyTree {
             start..self.stage_ends[i]
         })
     }
-}
-
-/// The bits set in `a ^ b` and in `active_bits`.
-fn differing(a: &[u64], b: &[u64], active_bits: &[u64]) -> usize {
-    a.iter()
-        .zip(b)
-        .zip(active_bits)
-        .map(|((&x, &y), &m)| ((x ^ y) & m).count_ones() as usize)
-        .sum()
 }
 
 /// The active units' bits of the first masked activation `first` (`fold_j ≠ 0` for the
@@ -305,6 +296,15 @@ impl ChunkMasks for Differences<'_, '_> {
 mod tests {
     use super::*;
     use crate::rng::Rng;
+
+    /// The bits set in `a ^ b` and in `active_bits`.
+    fn differing(a: &[u64], b: &[u64], active_bits: &[u64]) -> usize {
+        a.iter()
+            .zip(b)
+            .zip(active_bits)
+            .map(|((&x, &y), &m)| ((x ^ y) & m).count_ones() as usize)
+            .sum()
+    }
 
     /// A random lineage of `n` particles over `gens` generations (few ancestors each, so
     /// that families share them), `count` families with distinct origins, and masks of

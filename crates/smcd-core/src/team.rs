@@ -281,6 +281,17 @@ pub(crate) fn chunks_mut<T>(slice: &mut [T], len: usize) -> ChunksMut<'_, T> {
     }
 }
 
+/// The start and length of piece `i` of `total` elements cut into pieces of `len` (the
+/// last one may be shorter); panics past the end.
+fn piece(i: usize, len: usize, total: usize, what: &str) -> (usize, usize) {
+    let start = i * len;
+    assert!(
+        start < total,
+        "{what} {i} of {total} elements in pieces of {len}"
+    );
+    (start, len.min(total - start))
+}
+
 /// Slices cut into the same number of chunks: one [`ChunksMut`] or a tuple of them.
 pub(crate) trait Chunked: Sync {
     /// What item `i` receives: chunk `i` of each slice.
@@ -302,14 +313,7 @@ impl<'a, T: Send> Chunked for ChunksMut<'a, T> {
     }
 
     unsafe fn chunk(&self, i: usize) -> &'a mut [T] {
-        let start = i * self.len;
-        assert!(
-            start < self.total,
-            "chunk {i} of a slice of {} in chunks of {}",
-            self.total,
-            self.len
-        );
-        let len = self.len.min(self.total - start);
+        let (start, len) = piece(i, self.len, self.total, "chunk");
         // SAFETY: in bounds by the assertion; exclusive by the caller's contract (chunks
         // of distinct indices do not overlap).
         unsafe { std::slice::from_raw_parts_mut(self.ptr.add(start), len) }
@@ -418,19 +422,13 @@ impl<'a, T: Send> Chunked for ColumnBlocksMut<'a, T> {
     }
 
     unsafe fn chunk(&self, i: usize) -> ColumnBlock<'a, T> {
-        let start = i * self.width;
-        assert!(
-            start < self.row_len,
-            "block {i} of rows of {} in blocks of {}",
-            self.row_len,
-            self.width
-        );
+        let (start, len) = piece(i, self.width, self.row_len, "block");
         ColumnBlock {
             ptr: self.ptr,
             rows: self.rows,
             row_len: self.row_len,
             start,
-            len: self.width.min(self.row_len - start),
+            len,
             _slice: PhantomData,
         }
     }
@@ -717,7 +715,7 @@ mod chunk_tests {
     }
 
     #[test]
-    #[should_panic(expected = "chunk 3 of a slice of 10 in chunks of 4")]
+    #[should_panic(expected = "chunk 3 of 10 elements in pieces of 4")]
     fn a_chunk_past_the_end_panics() {
         let mut v = vec![0u8; 10];
         let chunks = chunks_mut(&mut v, 4);

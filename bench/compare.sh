@@ -43,6 +43,7 @@ peers = dict(p.split("=") for p in sys.argv[3:] if not p.endswith("="))
 s = smcd["median_step_ms"]
 ratios = "  ".join(f"{k} {float(v):.2f} ms ({float(v) / s:.1f}x)" for k, v in peers.items())
 print(f"  {label:<22} ESS {smcd['ess_median']:7.1f}  ancestors {smcd['distinct_ancestors_median']:5.0f}"
+      f"  evaluated {smcd['evaluated_bases_median']:5.0f}"
       f"  smcd {s:8.3f} ms  after a jacobian {smcd['median_step_after_jacobian_ms']:.3f} ms"
       f"  jacobian {smcd['median_jacobian_ms']:.4f} ms"
       f"  gemm-only {smcd['gemm_only_ms']:.3f} ms  {ratios}")

@@ -227,6 +227,9 @@ struct Timings {
     gemm_ms: f64,
     ess_median: f64,
     distinct_ancestors_median: f64,
+    /// Bases a step evaluated in full: the related families' roots, every family, or
+    /// every particle (see `SmcdFilter::evaluated_family_bases`).
+    evaluated_bases_median: f64,
 }
 
 fn measure(args: &BenchArgs, workload: Workload, threads: usize) -> Result<Timings> {
@@ -246,7 +249,7 @@ fn measure(args: &BenchArgs, workload: Workload, threads: usize) -> Result<Timin
     let total = args.steps + WARM_UP_STEPS;
     let (mut step_t, mut jac_t, mut both_t) = (Vec::new(), Vec::new(), Vec::new());
     let mut after_jac_t = Vec::new();
-    let (mut ess, mut ancestors) = (Vec::new(), Vec::new());
+    let (mut ess, mut ancestors, mut evaluated) = (Vec::new(), Vec::new(), Vec::new());
     let mut jac = vec![0.0f32; n_out * n_in];
     let obs = |i: usize| {
         (
@@ -264,6 +267,7 @@ fn measure(args: &BenchArgs, workload: Workload, threads: usize) -> Result<Timin
             step_t.push(t0.elapsed().as_secs_f64() * 1e3);
             ess.push(report.ess);
             ancestors.push(filter.n_families() as f64);
+            evaluated.push(filter.evaluated_family_bases().unwrap_or(n) as f64);
         }
     }
     let filter_peak_rss_mib = peak_rss_mib();
@@ -327,6 +331,7 @@ fn measure(args: &BenchArgs, workload: Workload, threads: usize) -> Result<Timin
         gemm_ms: median(&mut gemm_t),
         ess_median: median(&mut ess),
         distinct_ancestors_median: median(&mut ancestors),
+        evaluated_bases_median: median(&mut evaluated),
     })
 }
 
@@ -481,6 +486,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         "particle_steps_per_s": args.particles as f64 / (t.step_ms * 1e-3),
         "ess_median": t.ess_median,
         "distinct_ancestors_median": t.distinct_ancestors_median,
+        "evaluated_bases_median": t.evaluated_bases_median,
         "median_jacobian_ms": t.jacobian_ms,
         "median_step_plus_jacobian_ms": t.step_plus_jacobian_ms,
         "gemm_only_ms": t.gemm_ms,
@@ -509,6 +515,10 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     println!(
         "  median ESS before resampling {:>7.1}   distinct ancestors after {:>6.0}",
         t.ess_median, t.distinct_ancestors_median
+    );
+    println!(
+        "  median bases evaluated in full {:>5.0}   (the rest corrected from a relative's)",
+        t.evaluated_bases_median
     );
     println!(
         "  median step after a Jacobian {:>7.3} ms  (each after the last one's Jacobian)",

@@ -159,6 +159,11 @@ fn a_workload_runs_and_reports_what_the_filter_met() {
     assert!((1.0..=64.0).contains(&ess), "ESS {ess}");
     let ancestors = v["distinct_ancestors_median"].as_f64().unwrap();
     assert!((1.0..=64.0).contains(&ancestors), "ancestors {ancestors}");
+    let evaluated = v["evaluated_bases_median"].as_f64().unwrap();
+    assert!(
+        (1.0..=64.0).contains(&evaluated),
+        "bases evaluated {evaluated}"
+    );
     for key in [
         "median_step_ms",
         "median_step_after_jacobian_ms",

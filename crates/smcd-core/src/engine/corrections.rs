@@ -16,10 +16,12 @@ pub(super) struct Corrections {
     /// add from a table a quarter of L1, 16 KiB for 1024 units; 41 outputs: three
     /// 16-wide ones, where the unpadded 41 took two and a scalar tail of nine).
     padded: Padded,
-    /// For more than 64 outputs, the columns by blocks of [`ROW_BLOCK`] rows: block `b`'s
-    /// piece of column `j` at `(b · width + j) · ROW_BLOCK` (the last block padded with
-    /// zeros), so that one block's pieces of every column are contiguous (as pieces of
-    /// the columns themselves, 4 KiB apart, they fell into the same few cache sets).
+    /// For more than 64 outputs and a bf16 base (whose families are corrected by
+    /// [`Corrections::correct_block`]; the f32 base corrects them from its scaled active
+    /// columns), the columns by blocks of [`ROW_BLOCK`] rows: block `b`'s piece of column
+    /// `j` at `(b · width + j) · ROW_BLOCK` (the last block padded with zeros), so that
+    /// one block's pieces of every column are contiguous (as pieces of the columns
+    /// themselves, 4 KiB apart, they fell into the same few cache sets). Empty otherwise.
     blocks: Vec<f32>,
     width: usize,
 }
@@ -55,8 +57,9 @@ fn padded<const L: usize>(columns: &[f32], rows: usize, width: usize) -> Vec<[f3
 }
 
 impl Corrections {
-    /// For a next layer given by `columns` (`rows` each, `width` columns).
-    pub(super) fn new(columns: &[f32], rows: usize, width: usize) -> Self {
+    /// For a next layer given by `columns` (`rows` each, `width` columns), with the
+    /// blocked columns of [`Corrections::correct_block`] when `blocked` (a bf16 base).
+    pub(super) fn new(columns: &[f32], rows: usize, width: usize, blocked: bool) -> Self {
         let padded = match rows {
             0..=4 => Padded::L4(padded(columns, rows, width)),
             5..=8 => Padded::L8(padded(columns, rows, width)),
@@ -67,7 +70,7 @@ impl Corrections {
             _ => Padded::None,
         };
         let mut blocks = Vec::new();
-        if matches!(padded, Padded::None) {
+        if blocked && matches!(padded, Padded::None) {
             let nb = rows.div_ceil(ROW_BLOCK);
             blocks = vec![0.0; nb * width * ROW_BLOCK];
             for b in 0..nb {
@@ -97,7 +100,7 @@ impl Corrections {
         src: &[f32],
         dst: &mut [f32],
     ) {
-        debug_assert!(!self.padded());
+        debug_assert!(!self.padded() && !self.blocks.is_empty());
         let block = &self.blocks[b * self.width * ROW_BLOCK..(b + 1) * self.width * ROW_BLOCK];
         let pieces = flips.iter().filter_map(|&e| {
             let (j, f) = flip_term(terms, (e >> 1) as usize, e & 1 == 1)?;

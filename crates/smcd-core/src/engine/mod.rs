@@ -203,7 +203,13 @@ impl Engine {
             } else {
                 ActiveColumns::new(rows, width)
             },
-            corrections: Corrections::new(&next_columns, rows, width),
+            // The blocked columns only for a bf16 base (see `Engine::flip_cost`).
+            corrections: Corrections::new(
+                &next_columns,
+                rows,
+                width,
+                precision == Precision::Bf16 && !summed,
+            ),
             next_columns,
             base_path: BasePath::FoldedDots,
             evaluation: Evaluation::EachParticle,

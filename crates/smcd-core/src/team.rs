@@ -458,6 +458,7 @@ macro_rules! chunked_tuple {
 
 chunked_tuple!(A 0, B 1);
 chunked_tuple!(A 0, B 1, C 2);
+chunked_tuple!(A 0, B 1, C 2, D 3);
 chunked_tuple!(A 0, B 1, C 2, D 3, E 4, F 5);
 
 /// Run `work(i, chunk i of every slice)` for each chunk as `threads` says: the one way the

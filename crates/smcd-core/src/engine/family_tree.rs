@@ -17,8 +17,8 @@
 //! level, down to level 1 (siblings), each stage's references already computed. Slots
 //! hold the bases in that order, so each stage writes one contiguous range.
 
-use crate::kernels::with_simd;
 use crate::mlp::MaskEntry;
+use crate::team::{Threads, chunks_mut, for_each_chunk_mut};
 
 use super::chunk::{ChunkMasks, Families};
 
@@ -28,6 +28,9 @@ pub(super) const MAX_LEVELS: usize = 4;
 /// The least cost of a correction from a reference, in units evaluated (see
 /// [`FamilyTree::build`]): it bounds the differences kept.
 pub(super) const MIN_FLIP_COST: usize = 8;
+
+/// Families per parallel item of the differences.
+const DIFF_ITEM: usize = 32;
 
 /// No family (an unset group, or a root's reference).
 const NONE: u32 = u32::MAX;
@@ -51,10 +54,11 @@ pub(super) struct FamilyTree {
     stage: Vec<u8>,
     ref_family: Vec<u32>,
     /// The bits where each family's mask differs from its reference's, at active units,
-    /// in increasing bit: `bit << 1 | value`, family `f`'s from `flip_start[f]` to
-    /// `flip_start[f + 1]` (none for a root).
+    /// in increasing bit: `bit << 1 | value`, family `f`'s `flip_len[f]` of them from
+    /// `f · stride` (none for a root), `stride` the last build's budget.
     flips: Vec<u32>,
-    flip_start: Vec<u32>,
+    flip_len: Vec<u32>,
+    stride: usize,
 }
 
 impl FamilyTree {
@@ -62,9 +66,10 @@ impl FamilyTree {
     /// activation of `width` units.
     pub(super) fn new(n: usize, width: usize) -> Self {
         FamilyTree {
-            // Within the budget of every family's differences: never grown.
-            flips: Vec::with_capacity(n * (width / MIN_FLIP_COST + 1)),
-            flip_start: vec![0; n + 1],
+            // A stretch per family of at least any budget (`width / MIN_FLIP_COST`).
+            flips: vec![0; n * (width / MIN_FLIP_COST + 1)],
+            flip_len: vec![0; n],
+            stride: 1,
             slot_of: vec![0; n],
             family_at: vec![0; n],
             reference: vec![NONE; n],
@@ -81,27 +86,14 @@ impl FamilyTree {
     /// masked activation, in mask words): at most `active / flip_cost` of them, a
     /// correction costing about `flip_cost` units of an evaluation (at least
     /// [`MIN_FLIP_COST`]; `None`: every family a root). Then the slots in stage order.
+    /// The differences are found as `threads` says (the same, whatever they are).
     pub(super) fn build(
         &mut self,
         families: &Families<'_>,
         flip_cost: Option<usize>,
         active_bits: &[u64],
         active: usize,
-    ) {
-        // Under the CPU's vector features (the popcounts, the bit scans).
-        with_simd(
-            #[inline(always)]
-            || self.build_here(families, flip_cost, active_bits, active),
-        );
-    }
-
-    #[inline(always)]
-    fn build_here(
-        &mut self,
-        families: &Families<'_>,
-        flip_cost: Option<usize>,
-        active_bits: &[u64],
-        active: usize,
+        threads: Threads<'_>,
     ) {
         let count = families.count;
         // Only the words that hold active bits (those of the first masked activation).
@@ -118,23 +110,22 @@ impl FamilyTree {
         };
         let n = self.slot_of.len();
         debug_assert!(count <= n);
+        self.flip_len[..count].fill(0);
         if levels == 0 {
             for f in 0..count {
                 (self.slot_of[f], self.family_at[f]) = (f as u32, f as u32);
                 self.reference[f] = NONE;
             }
             self.stage_ends = [count; MAX_LEVELS + 1];
-            self.flips.clear();
-            self.flip_start[..=count].fill(0);
             return;
         }
         let keys = &mut self.keys[..count * MAX_LEVELS];
-        for f in (0..count).filter(|_| levels > 0) {
+        for (f, k) in keys.chunks_exact_mut(MAX_LEVELS).enumerate() {
             let mut a = (families.origin)(f);
-            for l in 0..levels {
+            for (l, k) in k[..levels].iter_mut().enumerate() {
                 a = (families.parent)(l + 1, a);
                 debug_assert!((a as usize) < n);
-                keys[f * MAX_LEVELS + l] = a;
+                *k = a;
             }
         }
         for l in 0..levels {
@@ -146,8 +137,6 @@ impl FamilyTree {
                 }
             }
         }
-        let budget = active / flip_cost.unwrap_or(usize::MAX).max(MIN_FLIP_COST);
-        self.flips.clear();
         for f in 0..count {
             let (mut stage, mut r) = (0u8, NONE);
             for l in 0..levels {
@@ -157,51 +146,74 @@ impl FamilyTree {
                     break;
                 }
             }
-            // The differences in one pass, dropped (a root after all) past the budget.
-            let start = self.flips.len();
-            self.flip_start[f] = start as u32;
-            if r != NONE {
-                let (own, other) = ((families.mask)(f), (families.mask)(r as usize));
-                let pairs = own[words.clone()].iter().zip(&other[words.clone()]);
-                for (w, ((&x, &y), &m)) in pairs.zip(active_bits).enumerate() {
-                    let mut d = (x ^ y) & m;
-                    if self.flips.len() - start + d.count_ones() as usize > budget {
-                        self.flips.truncate(start);
-                        (stage, r) = (0, NONE);
-                        break;
-                    }
-                    let w = (w0 + w) as u32;
-                    while d != 0 {
-                        let b = d.trailing_zeros();
-                        self.flips.push(((w * 64 + b) << 1) | ((x >> b) & 1) as u32);
-                        d &= d - 1;
-                    }
-                }
-            }
             self.stage[f] = stage;
             self.ref_family[f] = r;
         }
-        self.flip_start[count] = self.flips.len() as u32;
         for l in 0..levels {
             let first = &mut self.first_of[l * n..(l + 1) * n];
             for f in 0..count {
                 first[keys[f * MAX_LEVELS + l] as usize] = NONE;
             }
         }
-        // Slots: the roots, then the stages from the top level down, each in family order.
-        let mut next = 0;
-        for (i, stage) in std::iter::once(0)
-            .chain((1..=MAX_LEVELS as u8).rev())
-            .enumerate()
-        {
-            for f in 0..count {
-                if self.stage[f] == stage {
-                    self.slot_of[f] = next as u32;
-                    self.family_at[next] = f as u32;
-                    next += 1;
+        // The differences, counted first (word by word, without a branch) and listed only
+        // for a family within the budget (a root after all past it), each family's in its
+        // own stretch of `flips`: items of families, independent of one another.
+        let budget = active / flip_cost.unwrap_or(usize::MAX).max(MIN_FLIP_COST);
+        self.stride = budget.max(1);
+        let stride = self.stride;
+        let vbmi2 = has_vbmi2();
+        for_each_chunk_mut(
+            threads.pool_only_if(count >= 4 * DIFF_ITEM),
+            (
+                chunks_mut(&mut self.flips[..count * stride], DIFF_ITEM * stride),
+                chunks_mut(&mut self.flip_len[..count], DIFF_ITEM),
+                chunks_mut(&mut self.stage[..count], DIFF_ITEM),
+                chunks_mut(&mut self.ref_family[..count], DIFF_ITEM),
+            ),
+            |i, (flips, lens, stages, refs)| {
+                for (k, (len, (stage, r))) in
+                    lens.iter_mut().zip(stages.iter_mut().zip(refs)).enumerate()
+                {
+                    if *r == NONE {
+                        continue;
+                    }
+                    let f = i * DIFF_ITEM + k;
+                    let (own, other) = ((families.mask)(f), (families.mask)(*r as usize));
+                    let (own, other) = (&own[words.clone()], &other[words.clone()]);
+                    let d: usize = own
+                        .iter()
+                        .zip(other)
+                        .zip(active_bits)
+                        .map(|((&x, &y), &m)| ((x ^ y) & m).count_ones() as usize)
+                        .sum();
+                    if d > budget {
+                        (*stage, *r) = (0, NONE);
+                    } else {
+                        let out = &mut flips[k * stride..k * stride + d];
+                        differing_bits(own, other, active_bits, w0, out, vbmi2);
+                        *len = d as u32;
+                    }
                 }
-            }
-            self.stage_ends[i] = next;
+            },
+        );
+        // Slots: the roots, then the stages from the top level down, each in family order.
+        let mut ends = [0usize; MAX_LEVELS + 1];
+        for &stage in &self.stage[..count] {
+            ends[stage_index(stage)] += 1;
+        }
+        let mut next = 0;
+        for e in &mut ends {
+            next += *e;
+            *e = next;
+        }
+        self.stage_ends = ends;
+        let mut start: [usize; MAX_LEVELS + 1] =
+            std::array::from_fn(|i| if i == 0 { 0 } else { ends[i - 1] });
+        for f in 0..count {
+            let i = stage_index(self.stage[f]);
+            self.slot_of[f] = start[i] as u32;
+            self.family_at[start[i]] = f as u32;
+            start[i] += 1;
         }
         for s in 0..count {
             let r = self.ref_family[self.family_at[s] as usize];
@@ -217,7 +229,8 @@ impl FamilyTree {
     #[inline]
     pub(super) fn flips(&self, s: usize) -> &[u32] {
         let f = self.family_at[s] as usize;
-        &self.flips[self.flip_start[f] as usize..self.flip_start[f + 1] as usize]
+        let start = f * self.stride;
+        &self.flips[start..start + self.flip_len[f] as usize]
     }
 
     /// Family `f`'s slot.
@@ -257,6 +270,116 @@ pub(super) fn active_bits(first: &MaskEntry, active: &[u32], bits: &mut [u64]) {
         let i = first.offset + j as usize;
         bits[i >> 6] |= 1 << (i & 63);
     }
+}
+
+/// The bits set in `(own ^ other) & active`, word `i` of the slices being mask word
+/// `w0 + i`, as `bit << 1 | own's value` in increasing bit, into `out`, which holds exactly
+/// as many (a panic otherwise). On AVX-512 VBMI2 a word's bits are compressed in one
+/// instruction, where a scan takes a mispredicted branch at most words.
+/// `vbmi2`: [`has_vbmi2`]'s answer.
+fn differing_bits(
+    own: &[u64],
+    other: &[u64],
+    active: &[u64],
+    w0: usize,
+    out: &mut [u32],
+    vbmi2: bool,
+) {
+    assert!(own.len() == other.len() && own.len() == active.len());
+    #[cfg(target_arch = "x86_64")]
+    if vbmi2 {
+        assert!(has_vbmi2());
+        // SAFETY: the CPU has AVX-512F, BW and VBMI2 (just asserted).
+        return unsafe { differing_bits_avx512(own, other, active, w0, out) };
+    }
+    let _ = vbmi2;
+    let mut n = 0;
+    for (i, ((&x, &y), &m)) in own.iter().zip(other).zip(active).enumerate() {
+        let mut d = (x ^ y) & m;
+        assert!(
+            n + d.count_ones() as usize <= out.len(),
+            "differing bits counted wrong"
+        );
+        let w = (w0 + i) as u32;
+        while d != 0 {
+            let b = d.trailing_zeros();
+            out[n] = ((w * 64 + b) << 1) | ((x >> b) & 1) as u32;
+            n += 1;
+            d &= d - 1;
+        }
+    }
+    assert_eq!(n, out.len(), "differing bits counted wrong");
+}
+
+/// Whether the CPU has AVX-512F, BW and VBMI2 (for [`differing_bits`]).
+fn has_vbmi2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    return is_x86_feature_detected!("avx512vbmi2") && is_x86_feature_detected!("avx512bw");
+    #[cfg(not(target_arch = "x86_64"))]
+    false
+}
+
+/// Stage `stage`'s index among the stages: the roots (stage 0) first, then levels
+/// `MAX_LEVELS ..= 1`.
+fn stage_index(stage: u8) -> usize {
+    if stage == 0 {
+        0
+    } else {
+        MAX_LEVELS + 1 - stage as usize
+    }
+}
+
+/// [`differing_bits`] by byte compression: a word's 64 candidate entries `2 b + x_b` (at
+/// most 127, one byte each) compressed under its differing bits, widened to `u32` 16 at a
+/// time and offset by the word's `128 w`.
+///
+/// # Safety
+/// The CPU must have AVX-512F, BW and VBMI2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw,avx512vbmi2")]
+unsafe fn differing_bits_avx512(
+    own: &[u64],
+    other: &[u64],
+    active: &[u64],
+    w0: usize,
+    out: &mut [u32],
+) {
+    use std::arch::x86_64::*;
+    let twice: [u8; 64] = std::array::from_fn(|b| 2 * b as u8);
+    // SAFETY: 64 bytes read from a 64-byte array.
+    let twice = unsafe { _mm512_loadu_si512(twice.as_ptr().cast()) };
+    let one = _mm512_set1_epi8(1);
+    let mut n = 0;
+    for (i, ((&x, &y), &m)) in own.iter().zip(other).zip(active).enumerate() {
+        let d = (x ^ y) & m;
+        let k = d.count_ones() as usize;
+        assert!(n + k <= out.len(), "differing bits counted wrong");
+        let entries = _mm512_maskz_compress_epi8(d, _mm512_mask_add_epi8(twice, x, twice, one));
+        let word = _mm512_set1_epi32(((w0 + i) * 128) as i32);
+        let widen = |e: __m128i| _mm512_add_epi32(_mm512_cvtepu8_epi32(e), word);
+        let lanes = |g: usize| ((1u32 << (k - g).min(16)) - 1) as __mmask16;
+        // SAFETY: `min(k, 16)` entries written from `out[n]`, below `out.len()` by the
+        // assertion above.
+        unsafe {
+            let v = widen(_mm512_castsi512_si128(entries));
+            _mm512_mask_storeu_epi32(out.as_mut_ptr().add(n).cast(), lanes(0), v);
+        }
+        if k > 16 {
+            let mut bytes = [0u8; 64];
+            // SAFETY: 64 bytes written into a 64-byte array.
+            unsafe { _mm512_storeu_si512(bytes.as_mut_ptr().cast(), entries) };
+            for g in (16..k).step_by(16) {
+                // SAFETY: 16 bytes read at `g < 64`; `min(k - g, 16)` entries written from
+                // `out[n + g]`, below `out.len()` as above.
+                unsafe {
+                    let v = widen(_mm_loadu_si128(bytes.as_ptr().add(g).cast()));
+                    _mm512_mask_storeu_epi32(out.as_mut_ptr().add(n + g).cast(), lanes(g), v);
+                }
+            }
+        }
+        n += k;
+    }
+    assert_eq!(n, out.len(), "differing bits counted wrong");
 }
 
 /// A stage's families as a chunk whose "transition" flips each family's mask from its
@@ -409,7 +532,18 @@ mod tests {
                 origin: &origin,
                 parent: &parent,
             };
-            tree.build(&families, cost, &bits, active.len());
+            tree.build(&families, cost, &bits, active.len(), Threads::Seq);
+            // The same tree with the differences found over a pool's threads.
+            let mut pooled = FamilyTree::new(n, 150);
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(3)
+                .build()
+                .unwrap();
+            pool.install(|| pooled.build(&families, cost, &bits, active.len(), Threads::Pool));
+            for s in 0..count {
+                assert_eq!(pooled.family_at(s), tree.family_at(s), "round {round}");
+                assert_eq!(pooled.flips(s), tree.flips(s), "round {round} slot {s}");
+            }
 
             let levels = if cost.is_some() {
                 (gens - 1).min(MAX_LEVELS)
@@ -477,6 +611,59 @@ mod tests {
                 }
             }
             assert_eq!(got, want_flips, "round {round}");
+        }
+    }
+
+    /// The differing bits as listed by the word compression and by the bit scan, against
+    /// their definition: words with none, one, more than 16, 32 and 48, and all 64 bits
+    /// differing, at mask word offsets 0 and 3; a count that does not match is refused.
+    #[test]
+    fn differing_bits_are_listed_as_defined() {
+        let mut rng = Rng::from_seed(11);
+        let words = 7;
+        let mut own: Vec<u64> = (0..words).map(|_| rng.next_u64()).collect();
+        let mut other = own.clone();
+        // Differences in word i: none, one bit, 20, 40, 50, all 64, then random ones.
+        other[1] ^= 1 << 37;
+        for (w, k) in [(2, 20), (3, 40), (4, 50)] {
+            let mut d = 0u64;
+            while d.count_ones() < k {
+                d |= 1 << rng.below(64);
+            }
+            other[w] ^= d;
+        }
+        other[5] = !own[5];
+        other[6] ^= rng.next_u64();
+        own[6] |= 1;
+        let active: Vec<u64> = (0..words)
+            .map(|w| if w == 6 { rng.next_u64() } else { u64::MAX })
+            .collect();
+        for w0 in [0, 3] {
+            let mut want = Vec::new();
+            for w in 0..words {
+                for b in 0..64 {
+                    let (x, y) = (own[w] >> b & 1, other[w] >> b & 1);
+                    if x != y && active[w] >> b & 1 == 1 {
+                        want.push((((w0 + w) * 64 + b) << 1) as u32 | x as u32);
+                    }
+                }
+            }
+            for vbmi2 in [false, has_vbmi2()] {
+                let mut got = vec![0; want.len()];
+                differing_bits(&own, &other, &active, w0, &mut got, vbmi2);
+                assert_eq!(got, want, "w0 {w0}, vbmi2 {vbmi2}");
+                let refused = std::panic::catch_unwind(|| {
+                    let mut short = vec![0; want.len() - 1];
+                    differing_bits(&own, &other, &active, w0, &mut short, vbmi2);
+                })
+                .unwrap_err();
+                let msg = refused
+                    .downcast_ref::<String>()
+                    .map(String::as_str)
+                    .or_else(|| refused.downcast_ref::<&str>().copied())
+                    .unwrap();
+                assert!(msg.contains("differing bits counted wrong"), "{msg}");
+            }
         }
     }
 }

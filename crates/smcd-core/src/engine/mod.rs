@@ -324,6 +324,7 @@ impl Engine {
                     self.flip_cost(),
                     &self.active_bits,
                     self.active.len(),
+                    threads,
                 );
                 self.evaluate_family_bases(model, families, threads);
                 Evaluation::FamilyCorrections

@@ -34,8 +34,9 @@ pub(crate) struct Families<'a> {
     pub(crate) generations: usize,
     /// Family `s`'s ancestor (an id below the number of particles).
     pub(crate) origin: &'a (dyn Fn(usize) -> u32 + Sync),
-    /// The ancestor, one generation further back (generation `g`), of ancestor `a`.
-    pub(crate) parent: &'a (dyn Fn(usize, u32) -> u32 + Sync),
+    /// Generation `g`'s ancestors: entry `a` is the ancestor, one generation further
+    /// back, of ancestor `a` of generation `g - 1`.
+    pub(crate) parents: &'a (dyn Fn(usize) -> &'a [u32] + Sync),
 }
 
 /// Rows per block of a base too wide for registers (512 B of each column): the families'

@@ -24,6 +24,25 @@ pub(super) struct Corrections {
     /// themselves, 4 KiB apart, they fell into the same few cache sets). Empty otherwise.
     blocks: Vec<f32>,
     width: usize,
+    /// On AVX-512, for 9 to 64 outputs: the columns scaled at the current input.
+    scaled: Scaled,
+}
+
+/// The active units' columns scaled by their `fold_j` and padded to `lanes` (`16 V` for
+/// `V` AVX-512 registers), one after another, then one zero column; `slot[j]`: unit `j`'s
+/// column (the zero one at an inactive unit). A correction adds its column, negated for a
+/// bit turned off, where the unscaled one is multiplied by `± fold_j` (the same value:
+/// `fl(-a b) = -fl(a b)`, though a flip at an inactive unit now adds `±0` by its sign
+/// alone), and every flip at an inactive unit reads the one zero column, which stays in
+/// L1: 41 outputs padded to 48 are 196 KB for 1024 units, 98 KB for the 512 active ones.
+#[derive(Debug, Default)]
+struct Scaled {
+    /// Padded width (0: none kept, the portable path).
+    lanes: usize,
+    columns: Vec<f32>,
+    slot: Vec<u32>,
+    /// Active units at the last [`Corrections::prepare`].
+    active: usize,
 }
 
 /// [`Corrections`]' padded columns, by width (`None`: more than 64 outputs, where the
@@ -81,11 +100,68 @@ impl Corrections {
                 }
             }
         }
+        #[cfg(target_arch = "x86_64")]
+        let simd = is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("bmi2");
+        #[cfg(target_arch = "x86_64")]
+        let lanes = match (&padded, simd) {
+            (Padded::L16(_), true) => 16,
+            (Padded::L32(_), true) => 32,
+            (Padded::L48(_), true) => 48,
+            (Padded::L64(_), true) => 64,
+            _ => 0,
+        };
+        #[cfg(not(target_arch = "x86_64"))]
+        let lanes = 0;
+        let scaled = Scaled {
+            lanes,
+            columns: vec![0.0; (width + 1) * lanes],
+            slot: vec![0; if lanes > 0 { width } else { 0 }],
+            active: 0,
+        };
         Corrections {
             padded,
             blocks,
             width,
+            scaled,
         }
+    }
+
+    /// Scale the columns at the current input (`fold`, and its `active` units), before
+    /// [`Corrections::apply`] runs at it (a no-op where the columns are not kept scaled).
+    pub(super) fn prepare(&mut self, fold: &[f32], active: &[u32]) {
+        let Scaled {
+            lanes,
+            columns,
+            slot,
+            active: count,
+        } = &mut self.scaled;
+        let l = *lanes;
+        if l == 0 {
+            return;
+        }
+        let na = active.len();
+        *count = na;
+        slot.fill(na as u32);
+        columns[na * l..(na + 1) * l].fill(0.0);
+        let unscaled: &[f32] = match &self.padded {
+            Padded::L16(c) => c.as_flattened(),
+            Padded::L32(c) => c.as_flattened(),
+            Padded::L48(c) => c.as_flattened(),
+            Padded::L64(c) => c.as_flattened(),
+            _ => unreachable!("scaled columns are kept for 16 to 64 lanes"),
+        };
+        with_simd(
+            #[inline(always)]
+            || {
+                for (a, (d, &j)) in columns.chunks_exact_mut(l).zip(active).enumerate() {
+                    let f = fold[j as usize];
+                    for (d, &w) in d.iter_mut().zip(&unscaled[j as usize * l..]) {
+                        *d = f * w;
+                    }
+                    slot[j as usize] = a as u32;
+                }
+            },
+        );
     }
 
     /// Block `b` of rows (`ROW_BLOCK` rows from `b · ROW_BLOCK`, fewer in the last) of a
@@ -114,6 +190,65 @@ impl Corrections {
         !matches!(self.padded, Padded::None)
     }
 
+    /// Whether [`Corrections::eval_scaled`] can evaluate bases (the scaled columns are
+    /// kept: 9 to 64 outputs, AVX-512F and BMI2).
+    pub(super) fn evaluates(&self) -> bool {
+        self.scaled.lanes > 0
+    }
+
+    /// The scratch [`Corrections::eval_scaled`] needs.
+    pub(super) fn scaled_scratch(&self) -> usize {
+        SCALED_ROWS * self.width.next_multiple_of(16)
+    }
+
+    /// The bases of `count` mask sets (`masks(k)` gives set `k`'s words; at most
+    /// [`SCALED_ITEM`]) at the current input, plus `bias` when given, into `dst` (`rows`
+    /// per set): `Σ_a m_a · fold_a W[:, a]` over the active units in increasing order,
+    /// each term a multiply-add, sets in registers several at a time (a faer product of
+    /// this shape, 41 rows over 512 active units, packed its left side at every call
+    /// and ran at a third of the rate). `active_bits`: the active units' bits in mask
+    /// words; `scratch`: room for the sets' bits as `0.0 / 1.0`.
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn eval_scaled<'m>(
+        &self,
+        active_bits: &[u64],
+        masks: impl Fn(usize) -> &'m [u64],
+        count: usize,
+        bias: Option<&[f32]>,
+        rows: usize,
+        dst: &mut [f32],
+        scratch: &mut [f32],
+    ) {
+        assert!(self.evaluates() && count <= SCALED_ITEM && dst.len() >= count * rows);
+        #[cfg(target_arch = "x86_64")]
+        {
+            let sc = &self.scaled;
+            let na = sc.active;
+            let stride = na.next_multiple_of(16);
+            let bits = &mut scratch[..SCALED_ROWS * stride];
+            // SAFETY: the columns are kept scaled only where the CPU has AVX-512F and BMI2.
+            unsafe {
+                for k in 0..count {
+                    unpack_active(
+                        masks(k),
+                        active_bits,
+                        &mut bits[k * stride..(k + 1) * stride],
+                    );
+                }
+                bits[count * stride..].fill(0.0);
+                let c = &sc.columns[..];
+                match sc.lanes {
+                    16 => scaled_product::<1, 8>(c, na, bits, stride, count, bias, rows, dst),
+                    32 => scaled_product::<2, 8>(c, na, bits, stride, count, bias, rows, dst),
+                    48 => scaled_product::<3, 8>(c, na, bits, stride, count, bias, rows, dst),
+                    _ => scaled_product::<4, 6>(c, na, bits, stride, count, bias, rows, dst),
+                }
+            }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        let _ = (active_bits, masks, bias, scratch);
+    }
+
     /// Run `chunk`'s transition, correcting each particle's base (column `k` of `bases`,
     /// `terms.rows` each) at every flip (`order`: scratch for a layer of more than 64
     /// outputs, see [`apply_by_unit`]).
@@ -125,6 +260,21 @@ impl Corrections {
         bases: &mut [f32],
         order: &mut FlipOrder,
     ) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            let (sc, first) = (&self.scaled, terms.first);
+            let (c, slot, rows) = (&sc.columns[..], &sc.slot[..], terms.rows);
+            // SAFETY: the columns are kept scaled only where the CPU has AVX-512F.
+            unsafe {
+                match sc.lanes {
+                    16 => return apply_scaled::<1>(c, slot, first, rows, chunk, bases),
+                    32 => return apply_scaled::<2>(c, slot, first, rows, chunk, bases),
+                    48 => return apply_scaled::<3>(c, slot, first, rows, chunk, bases),
+                    64 => return apply_scaled::<4>(c, slot, first, rows, chunk, bases),
+                    _ => {}
+                }
+            }
+        }
         with_simd(
             #[inline(always)]
             || match &self.padded {
@@ -175,6 +325,174 @@ fn apply_in_registers<const L: usize>(
         },
     );
     add(bases, cur, &mut acc);
+}
+
+/// [`apply_in_registers`] from the scaled columns (see [`Scaled`]; `columns`, `slot`),
+/// `16 V` padded outputs in `V` AVX-512 registers: a flip's term is its column, its sign
+/// flipped for a bit turned off, added to the accumulators (the array of the portable
+/// version stays on the stack there, a load and a store per flip and register).
+///
+/// # Safety
+/// The CPU must have AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn apply_scaled<const V: usize>(
+    columns: &[f32],
+    slot: &[u32],
+    first: &MaskEntry,
+    rows: usize,
+    chunk: &mut impl ChunkMasks,
+    bases: &mut [f32],
+) {
+    use std::arch::x86_64::*;
+    let l = 16 * V;
+    assert!(rows <= l && slot.len() == first.width);
+    let lanes: [__mmask16; V] = std::array::from_fn(|v| {
+        let k = rows.saturating_sub(v * 16).min(16);
+        if k == 16 { 0xFFFF } else { (1u16 << k) - 1 }
+    });
+    let zero = _mm512_setzero_ps();
+    let mut acc = [zero; V];
+    let mut cur = 0usize;
+    let add = |bases: &mut [f32], k: usize, acc: &mut [__m512; V]| {
+        let base = &mut bases[k * rows..(k + 1) * rows];
+        for v in 0..V {
+            // SAFETY: the lanes below `rows - 16 v` only, inside `base`.
+            unsafe {
+                let p = base.as_mut_ptr().wrapping_add(v * 16);
+                let x = _mm512_maskz_loadu_ps(lanes[v], p);
+                _mm512_mask_storeu_ps(p, lanes[v], _mm512_add_ps(x, acc[v]));
+            }
+            acc[v] = zero;
+        }
+    };
+    chunk.transition(
+        #[inline(always)]
+        |k, pos, on| {
+            if k != cur {
+                add(bases, cur, &mut acc);
+                cur = k;
+            }
+            let Some(j) = pos.checked_sub(first.offset).filter(|&j| j < first.width) else {
+                return;
+            };
+            let c = slot[j] as usize;
+            let column = &columns[c * l..(c + 1) * l];
+            let sign = _mm512_set1_epi32(i32::from(!on) << 31);
+            for (v, a) in acc.iter_mut().enumerate() {
+                // SAFETY: 16 values of the column's `16 V`.
+                let w = unsafe { _mm512_loadu_si512(column.as_ptr().add(v * 16).cast()) };
+                *a = _mm512_add_ps(*a, _mm512_castsi512_ps(_mm512_xor_si512(w, sign)));
+            }
+        },
+    );
+    add(bases, cur, &mut acc);
+}
+
+/// Mask sets per call of [`Corrections::eval_scaled`].
+pub(super) const SCALED_ITEM: usize = 16;
+
+/// Sets' rows of bits [`Corrections::eval_scaled`] fills (its calls' sets rounded up to the
+/// kernels' groups of 6 and 8).
+const SCALED_ROWS: usize = 24;
+
+/// A mask's bits at the active units (`active_bits`, in mask words), in unit order, as
+/// `0.0 / 1.0` into `out` (at least the active units' count rounded up to 16; zeros past
+/// it).
+///
+/// # Safety
+/// The CPU must have AVX-512F and BMI2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,bmi2")]
+unsafe fn unpack_active(mask: &[u64], active_bits: &[u64], out: &mut [f32]) {
+    use std::arch::x86_64::*;
+    let one = _mm512_set1_ps(1.0);
+    let (mut pending, mut held, mut o) = (0u128, 0u32, 0usize);
+    let mut emit = |bits: u16, o: &mut usize| {
+        assert!(*o + 16 <= out.len(), "room for the active units' bits");
+        // SAFETY: 16 values inside `out` (just asserted).
+        unsafe { _mm512_storeu_ps(out.as_mut_ptr().add(*o), _mm512_maskz_mov_ps(bits, one)) };
+        *o += 16;
+    };
+    for (&w, &m) in mask.iter().zip(active_bits) {
+        if m == 0 {
+            continue;
+        }
+        pending |= u128::from(_pext_u64(w, m)) << held;
+        held += m.count_ones();
+        while held >= 16 {
+            emit(pending as u16, &mut o);
+            pending >>= 16;
+            held -= 16;
+        }
+    }
+    if held > 0 {
+        emit(pending as u16, &mut o);
+    }
+    out[o..].fill(0.0);
+}
+
+/// `dst[k] = Σ_a bits[k][a] · columns[a] (+ bias)` for `count` sets (`bits`: set `k`'s
+/// from `k · stride`, `na` active units; `columns`: `16 V` each), `S` sets at a time in
+/// `S · V` accumulators, each term one multiply-add in increasing `a` (exact for a bit of
+/// 0 or 1), the bias added last; `rows` of each set written.
+///
+/// # Safety
+/// The CPU must have AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn scaled_product<const V: usize, const S: usize>(
+    columns: &[f32],
+    na: usize,
+    bits: &[f32],
+    stride: usize,
+    count: usize,
+    bias: Option<&[f32]>,
+    rows: usize,
+    dst: &mut [f32],
+) {
+    use std::arch::x86_64::*;
+    let l = 16 * V;
+    assert!(rows <= l && columns.len() >= na * l && stride >= na);
+    assert!(bits.len() >= count.next_multiple_of(S) * stride && dst.len() >= count * rows);
+    assert!(bias.is_none_or(|b| b.len() >= rows));
+    let lanes: [__mmask16; V] = std::array::from_fn(|v| {
+        let k = rows.saturating_sub(v * 16).min(16);
+        if k == 16 { 0xFFFF } else { (1u16 << k) - 1 }
+    });
+    for g in (0..count).step_by(S) {
+        let mut acc = [[_mm512_setzero_ps(); V]; S];
+        let sets: [&[f32]; S] = std::array::from_fn(|s| &bits[(g + s) * stride..][..na]);
+        for a in 0..na {
+            // SAFETY: column `a`'s `16 V` values, inside `columns` (asserted above).
+            let c: [__m512; V] = std::array::from_fn(|v| unsafe {
+                _mm512_loadu_ps(columns.as_ptr().add(a * l + v * 16))
+            });
+            for (acc, set) in acc.iter_mut().zip(&sets) {
+                let m = _mm512_set1_ps(set[a]);
+                for (x, &c) in acc.iter_mut().zip(&c) {
+                    *x = _mm512_fmadd_ps(c, m, *x);
+                }
+            }
+        }
+        for (s, acc) in acc.iter().enumerate().take(count - g) {
+            let out = &mut dst[(g + s) * rows..(g + s + 1) * rows];
+            for (v, &x) in acc.iter().enumerate() {
+                // SAFETY: the lanes below `rows - 16 v` only, inside `out` and `bias`.
+                unsafe {
+                    let x = match bias {
+                        Some(b) => _mm512_add_ps(
+                            x,
+                            _mm512_maskz_loadu_ps(lanes[v], b.as_ptr().wrapping_add(v * 16)),
+                        ),
+                        None => x,
+                    };
+                    _mm512_mask_storeu_ps(out.as_mut_ptr().wrapping_add(v * 16), lanes[v], x);
+                }
+            }
+        }
+    }
 }
 
 /// [`Corrections::apply`] for a layer of more than 64 outputs (a hidden layer of 1024,
@@ -381,6 +699,161 @@ mod tests {
                 }
                 let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
                 assert_eq!(bits(&got), bits(&want), "{n} rows, {flips} pieces");
+            }
+        }
+    }
+
+    /// A chunk whose transition is a given list of flips (`(particle, bit, value)`, in
+    /// increasing particle and bit).
+    struct Listed {
+        count: usize,
+        flips: Vec<(usize, usize, bool)>,
+    }
+
+    impl ChunkMasks for Listed {
+        const MOVES: bool = true;
+
+        fn count(&self) -> usize {
+            self.count
+        }
+
+        fn transition(&mut self, mut on_flip: impl FnMut(usize, usize, bool)) {
+            for &(k, pos, on) in &self.flips {
+                on_flip(k, pos, on);
+            }
+        }
+
+        fn mask(&self, _: usize) -> &[u64] {
+            &[]
+        }
+    }
+
+    /// A layer of `rows` outputs over a first masked activation of 150 units at bit 64
+    /// (a third inactive), its fold, and its active units.
+    fn layer(rng: &mut Rng, rows: usize) -> (MaskEntry, Vec<f32>, Vec<f32>, Vec<u32>) {
+        let first = MaskEntry {
+            layer: 1,
+            width: 150,
+            offset: 64,
+        };
+        let columns: Vec<f32> = (0..rows * 150)
+            .map(|_| (rng.uniform() - 0.5) as f32)
+            .collect();
+        let fold: Vec<f32> = (0..150)
+            .map(|j| {
+                if j % 3 == 1 {
+                    0.0
+                } else {
+                    rng.uniform() as f32 * 2.0
+                }
+            })
+            .collect();
+        let active = (0..150).filter(|&j| fold[j as usize] != 0.0).collect();
+        (first, columns, fold, active)
+    }
+
+    /// The corrections from the scaled columns (where the CPU keeps them) against the
+    /// portable ones from the unscaled columns: equal values (a flip at an inactive unit
+    /// may differ in a zero's sign only, which `==` ignores), for 9 to 64 outputs, flips
+    /// at active and inactive units, outside the first masked activation (ignored), and
+    /// particles without any.
+    #[test]
+    fn scaled_corrections_match_the_portable_ones() {
+        let mut rng = Rng::from_seed(21);
+        for rows in [9, 16, 17, 41, 48, 64] {
+            let (first, columns, fold, active) = layer(&mut rng, rows);
+            let mut c = Corrections::new(&columns, rows, 150, false);
+            c.prepare(&fold, &active);
+            let count = 7;
+            let mut flips = Vec::new();
+            for k in [0, 1, 3, 4, 6] {
+                let mut pos: Vec<usize> =
+                    (0..12).map(|_| rng.below(64 + 150 + 30) as usize).collect();
+                pos.sort_unstable();
+                pos.dedup();
+                flips.extend(pos.into_iter().map(|p| (k, p, rng.below(2) == 1)));
+            }
+            let bases: Vec<f32> = (0..count * rows).map(|_| rng.uniform() as f32).collect();
+            let terms = Terms {
+                first: &first,
+                fold: &fold,
+                columns: &columns,
+                rows,
+            };
+            let mut got = bases.clone();
+            let mut order = FlipOrder::default();
+            order.ensure(150);
+            let mut chunk = Listed {
+                count,
+                flips: flips.clone(),
+            };
+            c.apply(terms, &mut chunk, &mut got, &mut order);
+            let mut want = bases.clone();
+            let mut chunk = Listed { count, flips };
+            with_simd(|| match &c.padded {
+                Padded::L16(p) => apply_in_registers(p, terms, &mut chunk, &mut want),
+                Padded::L32(p) => apply_in_registers(p, terms, &mut chunk, &mut want),
+                Padded::L48(p) => apply_in_registers(p, terms, &mut chunk, &mut want),
+                Padded::L64(p) => apply_in_registers(p, terms, &mut chunk, &mut want),
+                _ => unreachable!(),
+            });
+            assert_eq!(got, want, "{rows} rows");
+            assert!(got != bases, "{rows} rows: nothing corrected");
+        }
+    }
+
+    /// The bases from the scaled columns against their definition, multiply-adds over
+    /// the active units in increasing order (then the bias): bit for bit, for 9 to 64
+    /// outputs, 1 to 16 sets, with and without a bias.
+    #[test]
+    fn scaled_bases_are_the_active_columns_summed() {
+        let mut rng = Rng::from_seed(22);
+        for rows in [9, 16, 17, 41, 48, 64] {
+            let (first, columns, fold, active) = layer(&mut rng, rows);
+            let mut c = Corrections::new(&columns, rows, 150, false);
+            if !c.evaluates() {
+                return;
+            }
+            c.prepare(&fold, &active);
+            let words = 5;
+            let mut bits = vec![0u64; words];
+            crate::engine::family_tree::active_bits(&first, &active, &mut bits);
+            for (count, bias) in [(1, false), (5, true), (8, false), (16, true), (13, true)] {
+                let masks: Vec<Vec<u64>> = (0..count)
+                    .map(|_| (0..words).map(|_| rng.next_u64()).collect())
+                    .collect();
+                let bias: Option<Vec<f32>> =
+                    bias.then(|| (0..rows).map(|_| rng.uniform() as f32).collect());
+                let mut got = vec![f32::NAN; count * rows];
+                let mut scratch = vec![0.0; c.scaled_scratch()];
+                c.eval_scaled(
+                    &bits,
+                    |k| &masks[k][..],
+                    count,
+                    bias.as_deref(),
+                    rows,
+                    &mut got,
+                    &mut scratch,
+                );
+                for k in 0..count {
+                    for o in 0..rows {
+                        let mut want = 0.0f32;
+                        for &j in &active {
+                            let i = first.offset + j as usize;
+                            let m = (masks[k][i / 64] >> (i % 64) & 1) as f32;
+                            let w = fold[j as usize] * columns[j as usize * rows + o];
+                            want = w.mul_add(m, want);
+                        }
+                        if let Some(b) = &bias {
+                            want += b[o];
+                        }
+                        assert_eq!(
+                            got[k * rows + o].to_bits(),
+                            want.to_bits(),
+                            "{rows} rows, set {k}, row {o}"
+                        );
+                    }
+                }
             }
         }
     }

@@ -119,40 +119,45 @@ impl FamilyTree {
             self.stage_ends = [count; MAX_LEVELS + 1];
             return;
         }
-        let keys = &mut self.keys[..count * MAX_LEVELS];
-        for (f, k) in keys.chunks_exact_mut(MAX_LEVELS).enumerate() {
-            let mut a = (families.origin)(f);
-            for (l, k) in k[..levels].iter_mut().enumerate() {
-                a = (families.parent)(l + 1, a);
-                debug_assert!((a as usize) < n);
-                *k = a;
-            }
-        }
+        // Level by level (`keys[l · n + f]`), each from the level below.
+        let keys = &mut self.keys[..levels * n];
         for l in 0..levels {
-            let first = &mut self.first_of[l * n..(l + 1) * n];
-            for f in 0..count {
-                let k = keys[f * MAX_LEVELS + l] as usize;
-                if first[k] == NONE {
-                    first[k] = f as u32;
+            let parents = (families.parents)(l + 1);
+            let (below, level) = keys.split_at_mut(l * n);
+            let level = &mut level[..count];
+            if l == 0 {
+                for (f, k) in level.iter_mut().enumerate() {
+                    *k = parents[(families.origin)(f) as usize];
                 }
+            } else {
+                for (k, &a) in level.iter_mut().zip(&below[(l - 1) * n..]) {
+                    *k = parents[a as usize];
+                }
+            }
+            // The first family of each group (`NONE` above every family), without a
+            // branch: whether a family comes first is a coin toss where groups are small.
+            let first = &mut self.first_of[l * n..(l + 1) * n];
+            for (f, &k) in level.iter().enumerate() {
+                let k = k as usize;
+                first[k] = first[k].min(f as u32);
             }
         }
         for f in 0..count {
+            // The lowest level where `f` is not the first (selects, not branches).
             let (mut stage, mut r) = (0u8, NONE);
             for l in 0..levels {
-                let g = self.first_of[l * n + keys[f * MAX_LEVELS + l] as usize];
-                if g != f as u32 {
-                    (stage, r) = (l as u8 + 1, g);
-                    break;
-                }
+                let g = self.first_of[l * n + keys[l * n + f] as usize];
+                let found = stage == 0 && g != f as u32;
+                stage = if found { l as u8 + 1 } else { stage };
+                r = if found { g } else { r };
             }
             self.stage[f] = stage;
             self.ref_family[f] = r;
         }
         for l in 0..levels {
             let first = &mut self.first_of[l * n..(l + 1) * n];
-            for f in 0..count {
-                first[keys[f * MAX_LEVELS + l] as usize] = NONE;
+            for &k in &keys[l * n..l * n + count] {
+                first[k as usize] = NONE;
             }
         }
         // The differences, counted first (word by word, without a branch) and listed only
@@ -524,13 +529,13 @@ mod tests {
             let c = case(&mut rng, n, count, gens.min(MAX_LEVELS + 1), words);
             let mask = |s: usize| &c.masks[s][..];
             let origin = |s: usize| c.origins[s];
-            let parent = |g: usize, a: u32| c.parents[g][a as usize];
+            let parents = |g: usize| &c.parents[g][..];
             let families = Families {
                 count,
                 mask: &mask,
                 generations: gens,
                 origin: &origin,
-                parent: &parent,
+                parents: &parents,
             };
             tree.build(&families, cost, &bits, active.len(), Threads::Seq);
             // The same tree with the differences found over a pool's threads.

@@ -40,13 +40,14 @@ pub use chunk::CHUNK;
 use chunk::{BaseParts, ROW_BLOCK};
 pub(crate) use chunk::{ChunkMasks, Families};
 
+use crate::kernels::grow;
 use crate::mlp::{MaskEntry, MaskedMlp, Workspace};
 use crate::plan::Precision;
 use crate::team::{
     Threads, chunks_mut, column_blocks_mut, for_each_chunk_mut, lock_slot, slot_count,
 };
 use chunk::ChunkScratch;
-use corrections::{Corrections, Terms, add_pieces};
+use corrections::{Corrections, SCALED_ITEM, Terms, add_pieces};
 use family_tree::{Differences, FamilyTree};
 use gemm::{ActiveColumns, LaterWeights, later_layers};
 use prefix::Prefix;
@@ -318,6 +319,7 @@ impl Engine {
         };
         self.evaluation = match population.families {
             Some(families) if self.corrections_pay(population.flip_prob) => {
+                self.corrections.prepare(&self.fold, &self.active);
                 family_tree::active_bits(&self.first, &self.active, &mut self.active_bits);
                 self.tree.build(
                     &families,
@@ -471,8 +473,11 @@ impl Engine {
         // (and balance better over the threads) without changing a value. A product's
         // batch is a chunk but for few roots, which would leave a thread idle: then
         // about a quarter of them (by the roots' count alone, never the threads').
+        let scaled = self.base_path == BasePath::ActiveGemm && self.corrections.evaluates();
         let per = if self.base_path == BasePath::MaskedSums {
             CHUNK / 4
+        } else if scaled {
+            SCALED_ITEM
         } else {
             roots
                 .len()
@@ -490,6 +495,21 @@ impl Engine {
                 s.ensure(model, count);
                 let s = &mut *s;
                 let masks = |i: usize| (families.mask)(tree.family_at(first + i));
+                if scaled {
+                    let next = &model.layers[engine.first.layer + 1];
+                    let bias = engine.base_is_output.then_some(&next.bias[..]);
+                    grow(&mut s.gathered, engine.corrections.scaled_scratch());
+                    engine.corrections.eval_scaled(
+                        &engine.active_bits,
+                        masks,
+                        count,
+                        bias,
+                        rows,
+                        dst,
+                        &mut s.gathered,
+                    );
+                    return;
+                }
                 engine.evaluate_base(model, masks, count, dst, s.base_parts());
             },
         );

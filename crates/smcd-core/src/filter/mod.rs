@@ -474,7 +474,7 @@ impl SmcdFilter {
         let lineage = &self.particles.lineage;
         let family_mask = |s: usize| masks.particle(families.representatives[s] as usize);
         let origin = |s: usize| lineage.get(0, families.representatives[s]);
-        let parent = |g: usize, a: u32| lineage.get(g, a);
+        let parents = |g: usize| lineage.generation(g);
         let population = Population {
             particles: self.config.n_particles,
             families: families.worth_sharing().then_some(Families {
@@ -482,7 +482,7 @@ impl SmcdFilter {
                 mask: &family_mask,
                 generations: lineage.known(),
                 origin: &origin,
-                parent: &parent,
+                parents: &parents,
             }),
             flip_prob,
         };

@@ -240,8 +240,14 @@ impl Lineage {
     /// Generation `g`'s entry `i` (`g < known`).
     #[inline]
     pub(super) fn get(&self, g: usize, i: u32) -> u32 {
+        self.generation(g)[i as usize]
+    }
+
+    /// Generation `g`'s entries (`g < known`).
+    #[inline]
+    pub(super) fn generation(&self, g: usize) -> &[u32] {
         debug_assert!(g < self.known);
-        self.generations[(self.newest + g) % LINEAGE_GENERATIONS][i as usize]
+        &self.generations[(self.newest + g) % LINEAGE_GENERATIONS]
     }
 
     /// `self = other` without allocating.

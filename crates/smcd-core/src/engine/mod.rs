@@ -295,16 +295,21 @@ impl Engine {
         };
         #[cfg(not(target_arch = "x86_64"))]
         let fixed = None;
+        let correcting =
+            population.families.is_some() && self.corrections_pay(population.flip_prob);
         self.base_path = if let Some(path) = fixed {
             path
         } else if !self.base_is_output || self.base_rows > TABLE_MAX_OUTPUTS {
-            self.active_columns.prepare(
-                &self.next_columns,
-                &self.fold,
-                &self.active,
-                self.base_rows,
-                threads,
-            );
+            // Not read when the families' bases come from the scaled columns.
+            if !(correcting && self.corrections.evaluates()) {
+                self.active_columns.prepare(
+                    &self.next_columns,
+                    &self.fold,
+                    &self.active,
+                    self.base_rows,
+                    threads,
+                );
+            }
             BasePath::ActiveGemm
         } else if self.tables.prepare(
             &model.layers[self.first.layer + 1],
@@ -318,7 +323,7 @@ impl Engine {
             BasePath::FoldedDots
         };
         self.evaluation = match population.families {
-            Some(families) if self.corrections_pay(population.flip_prob) => {
+            Some(families) if correcting => {
                 self.corrections.prepare(&self.fold, &self.active);
                 family_tree::active_bits(&self.first, &self.active, &mut self.active_bits);
                 self.tree.build(

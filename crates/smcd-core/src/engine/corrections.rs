@@ -763,42 +763,46 @@ mod tests {
         for rows in [9, 16, 17, 41, 48, 64] {
             let (first, columns, fold, active) = layer(&mut rng, rows);
             let mut c = Corrections::new(&columns, rows, 150, false);
-            c.prepare(&fold, &active);
-            let count = 7;
-            let mut flips = Vec::new();
-            for k in [0, 1, 3, 4, 6] {
-                let mut pos: Vec<usize> =
-                    (0..12).map(|_| rng.below(64 + 150 + 30) as usize).collect();
-                pos.sort_unstable();
-                pos.dedup();
-                flips.extend(pos.into_iter().map(|p| (k, p, rng.below(2) == 1)));
+            // Two inputs in turn: the columns rescaled at the second.
+            for input in [1, 2] {
+                let fold: Vec<f32> = fold.iter().map(|&f| f * input as f32 * 0.75).collect();
+                c.prepare(&fold, &active);
+                let count = 7;
+                let mut flips = Vec::new();
+                for k in [0, 1, 3, 4, 6] {
+                    let mut pos: Vec<usize> =
+                        (0..12).map(|_| rng.below(64 + 150 + 30) as usize).collect();
+                    pos.sort_unstable();
+                    pos.dedup();
+                    flips.extend(pos.into_iter().map(|p| (k, p, rng.below(2) == 1)));
+                }
+                let bases: Vec<f32> = (0..count * rows).map(|_| rng.uniform() as f32).collect();
+                let terms = Terms {
+                    first: &first,
+                    fold: &fold,
+                    columns: &columns,
+                    rows,
+                };
+                let mut got = bases.clone();
+                let mut order = FlipOrder::default();
+                order.ensure(150);
+                let mut chunk = Listed {
+                    count,
+                    flips: flips.clone(),
+                };
+                c.apply(terms, &mut chunk, &mut got, &mut order);
+                let mut want = bases.clone();
+                let mut chunk = Listed { count, flips };
+                with_simd(|| match &c.padded {
+                    Padded::L16(p) => apply_in_registers(p, terms, &mut chunk, &mut want),
+                    Padded::L32(p) => apply_in_registers(p, terms, &mut chunk, &mut want),
+                    Padded::L48(p) => apply_in_registers(p, terms, &mut chunk, &mut want),
+                    Padded::L64(p) => apply_in_registers(p, terms, &mut chunk, &mut want),
+                    _ => unreachable!(),
+                });
+                assert_eq!(got, want, "{rows} rows, input {input}");
+                assert!(got != bases, "{rows} rows: nothing corrected");
             }
-            let bases: Vec<f32> = (0..count * rows).map(|_| rng.uniform() as f32).collect();
-            let terms = Terms {
-                first: &first,
-                fold: &fold,
-                columns: &columns,
-                rows,
-            };
-            let mut got = bases.clone();
-            let mut order = FlipOrder::default();
-            order.ensure(150);
-            let mut chunk = Listed {
-                count,
-                flips: flips.clone(),
-            };
-            c.apply(terms, &mut chunk, &mut got, &mut order);
-            let mut want = bases.clone();
-            let mut chunk = Listed { count, flips };
-            with_simd(|| match &c.padded {
-                Padded::L16(p) => apply_in_registers(p, terms, &mut chunk, &mut want),
-                Padded::L32(p) => apply_in_registers(p, terms, &mut chunk, &mut want),
-                Padded::L48(p) => apply_in_registers(p, terms, &mut chunk, &mut want),
-                Padded::L64(p) => apply_in_registers(p, terms, &mut chunk, &mut want),
-                _ => unreachable!(),
-            });
-            assert_eq!(got, want, "{rows} rows");
-            assert!(got != bases, "{rows} rows: nothing corrected");
         }
     }
 

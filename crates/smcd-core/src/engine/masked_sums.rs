@@ -1,10 +1,12 @@
 //! The output of a network with a few outputs (at most [`MAX_OUTPUTS`]) whose first
 //! masked activation feeds the output layer, by masked sums: output `o` of a mask set is
 //! `b_o + Σ_j m_j fold_j W[o, j]`, 16 units per AVX-512 masked add of the folded row, the
-//! mask's 16 bits the add's lane mask. A set costs `outputs × w / 16` adds from rows that
-//! sit in L1 (8 KiB for the tracking workload's 2 × 1024), where the tables of
+//! mask's 16 bits the add's lane mask (on AVX2, 8 units per add of the row and-ed with
+//! the lanes of 8 bits). A set costs `outputs × w / 16` adds (`/ 8` on AVX2) from rows
+//! that sit in L1 (8 KiB for the tracking workload's 2 × 1024), where the tables of
 //! [`super::tables`] cost a look-up per 8 bits into 256 KiB and a build at every input.
-//! Exact f32 sums, in a fixed order (four partial sums per output, then their reduction).
+//! Exact f32 sums, in a fixed order for the CPU's kernel (a few partial sums per output,
+//! then their reduction): the same on every thread count, not across the two kernels.
 
 use std::arch::x86_64::*;
 
@@ -14,9 +16,17 @@ use crate::mlp::{Layer, MaskEntry};
 /// serves 8 or 16 outputs at once).
 pub(super) const MAX_OUTPUTS: usize = 4;
 
+/// The vector instructions that sum.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Kernel {
+    Avx512,
+    Avx2,
+}
+
 /// The output layer folded with the shared activation, row by row, padded to whole words.
 #[derive(Debug)]
 pub(super) struct MaskedSums {
+    kernel: Kernel,
     /// `fold_j W[o, j]`, `outputs` rows of `padded` (zero past the width, where the bits
     /// belong to later masked layers).
     rows: Vec<f32>,
@@ -29,18 +39,22 @@ pub(super) struct MaskedSums {
 
 impl MaskedSums {
     /// For a first masked activation `first` feeding an output layer of `outputs`, where
-    /// this CPU has AVX-512F, the outputs are at most [`MAX_OUTPUTS`] and the activation
-    /// starts a mask word; otherwise `None`.
+    /// this CPU has AVX-512F or AVX2, the outputs are at most [`MAX_OUTPUTS`] and the
+    /// activation starts a mask word; otherwise `None`.
     pub(super) fn new(first: &MaskEntry, outputs: usize) -> Option<Self> {
-        if !is_x86_feature_detected!("avx512f")
-            || outputs == 0
-            || outputs > MAX_OUTPUTS
-            || !first.offset.is_multiple_of(64)
-        {
+        let kernel = if is_x86_feature_detected!("avx512f") {
+            Kernel::Avx512
+        } else if is_x86_feature_detected!("avx2") {
+            Kernel::Avx2
+        } else {
+            return None;
+        };
+        if outputs == 0 || outputs > MAX_OUTPUTS || !first.offset.is_multiple_of(64) {
             return None;
         }
         let padded = first.width.next_multiple_of(64);
         Some(MaskedSums {
+            kernel,
             rows: vec![0.0; outputs * padded],
             padded,
             outputs,
@@ -71,15 +85,21 @@ impl MaskedSums {
         let (n, words) = (self.outputs, self.padded / 64);
         for (k, y) in dst[..n * count].chunks_exact_mut(n).enumerate() {
             let m = &masks(k)[self.first_word..self.first_word + words];
-            // SAFETY: `MaskedSums` exists only where the CPU has AVX-512F (checked in
-            // `new`); every row holds `64 · m.len()` values.
+            // SAFETY: the kernel's instructions were found on this CPU in `new`; every
+            // row holds `64 · m.len()` values.
             let mut sums = [0.0f32; MAX_OUTPUTS];
+            let r = &self.rows;
+            let p = self.padded;
             unsafe {
-                match n {
-                    1 => sums_of::<1>(&self.rows, self.padded, m, &mut sums),
-                    2 => sums_of::<2>(&self.rows, self.padded, m, &mut sums),
-                    3 => sums_of::<3>(&self.rows, self.padded, m, &mut sums),
-                    _ => sums_of::<4>(&self.rows, self.padded, m, &mut sums),
+                match (self.kernel, n) {
+                    (Kernel::Avx512, 1) => sums_of::<1>(r, p, m, &mut sums),
+                    (Kernel::Avx512, 2) => sums_of::<2>(r, p, m, &mut sums),
+                    (Kernel::Avx512, 3) => sums_of::<3>(r, p, m, &mut sums),
+                    (Kernel::Avx512, _) => sums_of::<4>(r, p, m, &mut sums),
+                    (Kernel::Avx2, 1) => sums_of_avx2::<1, 4>(r, p, m, &mut sums),
+                    (Kernel::Avx2, 2) => sums_of_avx2::<2, 4>(r, p, m, &mut sums),
+                    (Kernel::Avx2, 3) => sums_of_avx2::<3, 2>(r, p, m, &mut sums),
+                    (Kernel::Avx2, _) => sums_of_avx2::<4, 2>(r, p, m, &mut sums),
                 }
             }
             for ((v, &s), &b) in y.iter_mut().zip(&sums).zip(&out.bias) {
@@ -121,6 +141,65 @@ unsafe fn sums_of<const N: usize>(
     }
 }
 
+/// [`sums_of`] on AVX2: each 8 units' bits spread to 8 lanes (the word's 32-bit half
+/// broadcast, and-ed with one bit per lane, compared equal), the row's 8 values and-ed
+/// with them and added into one of `A` partial sums per output (the word's `v`-th 8
+/// units into sum `v % A`), then `((s0 + s1) + (s2 + s3))` and the lanes in pairs.
+///
+/// # Safety
+/// The CPU must have AVX2.
+#[target_feature(enable = "avx2")]
+unsafe fn sums_of_avx2<const N: usize, const A: usize>(
+    rows: &[f32],
+    stride: usize,
+    words: &[u64],
+    sums: &mut [f32; MAX_OUTPUTS],
+) {
+    assert!(rows.len() >= N * stride && stride >= 64 * words.len());
+    assert!(A == 2 || A == 4);
+    let bit = |q: i32| {
+        let b = 8 * q;
+        _mm256_setr_epi32(
+            1 << b,
+            1 << (b + 1),
+            1 << (b + 2),
+            1 << (b + 3),
+            1 << (b + 4),
+            1 << (b + 5),
+            1 << (b + 6),
+            1 << (b + 7),
+        )
+    };
+    let bits = [bit(0), bit(1), bit(2), bit(3)];
+    let mut acc = [[_mm256_setzero_ps(); A]; N];
+    for (wi, &word) in words.iter().enumerate() {
+        for half in 0..2 {
+            let h = _mm256_set1_epi32((word >> (32 * half)) as u32 as i32);
+            for (q, &b) in bits.iter().enumerate() {
+                let v = 4 * half + q;
+                let lanes = _mm256_castsi256_ps(_mm256_cmpeq_epi32(_mm256_and_si256(h, b), b));
+                for (o, acc) in acc.iter_mut().enumerate() {
+                    // SAFETY: 8 values from `o · stride + 64 wi + 8 v`, within the row
+                    // (asserted).
+                    let x =
+                        unsafe { _mm256_loadu_ps(rows.as_ptr().add(o * stride + wi * 64 + 8 * v)) };
+                    acc[v % A] = _mm256_add_ps(acc[v % A], _mm256_and_ps(x, lanes));
+                }
+            }
+        }
+    }
+    for (s, a) in sums.iter_mut().zip(&acc) {
+        let v = if A == 4 {
+            _mm256_add_ps(_mm256_add_ps(a[0], a[1]), _mm256_add_ps(a[2], a[3]))
+        } else {
+            _mm256_add_ps(a[0], a[1])
+        };
+        let q = _mm_add_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps(v, 1));
+        let d = _mm_add_ps(q, _mm_movehl_ps(q, q));
+        *s = _mm_cvtss_f32(_mm_add_ss(d, _mm_movehdup_ps(d)));
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -130,7 +209,7 @@ mod tests {
     /// do not fill their last word, with the bits past the width (a later layer's) set.
     #[test]
     fn masked_sums_match_naive_sums() {
-        if !is_x86_feature_detected!("avx512f") {
+        if !is_x86_feature_detected!("avx512f") && !is_x86_feature_detected!("avx2") {
             return;
         }
         let mut rng = Rng::stream(3, crate::rng::Domain::Init, 0, 0);
@@ -152,30 +231,38 @@ mod tests {
                     }
                 })
                 .collect();
-            let mut s = MaskedSums::new(&first, outputs).expect("AVX-512F");
+            let mut s = MaskedSums::new(&first, outputs).expect("AVX-512F or AVX2");
             s.prepare(&out, &fold);
-            // Three sets: random bits, every bit, none; the words run past the width.
-            let words = width.div_ceil(64) + 1;
-            let sets: Vec<Vec<u64>> = vec![
-                (0..words).map(|_| rng.next_u64()).collect(),
-                vec![u64::MAX; words],
-                vec![0; words],
-            ];
-            let mut dst = vec![0.0f32; outputs * sets.len()];
-            s.eval(&out, |k| &sets[k], sets.len(), &mut dst);
-            for (k, set) in sets.iter().enumerate() {
-                for o in 0..outputs {
-                    let mut naive = f64::from(bias[o]);
-                    for j in 0..width {
-                        if (set[j / 64] >> (j % 64)) & 1 == 1 {
-                            naive += f64::from(weight[o * width + j]) * f64::from(fold[j]);
+            // Each kernel this CPU has.
+            let mut kernels = vec![s.kernel];
+            if s.kernel == Kernel::Avx512 && is_x86_feature_detected!("avx2") {
+                kernels.push(Kernel::Avx2);
+            }
+            for kernel in kernels {
+                s.kernel = kernel;
+                // Three sets: random bits, every bit, none; the words run past the width.
+                let words = width.div_ceil(64) + 1;
+                let sets: Vec<Vec<u64>> = vec![
+                    (0..words).map(|_| rng.next_u64()).collect(),
+                    vec![u64::MAX; words],
+                    vec![0; words],
+                ];
+                let mut dst = vec![0.0f32; outputs * sets.len()];
+                s.eval(&out, |k| &sets[k], sets.len(), &mut dst);
+                for (k, set) in sets.iter().enumerate() {
+                    for o in 0..outputs {
+                        let mut naive = f64::from(bias[o]);
+                        for j in 0..width {
+                            if (set[j / 64] >> (j % 64)) & 1 == 1 {
+                                naive += f64::from(weight[o * width + j]) * f64::from(fold[j]);
+                            }
                         }
+                        let got = f64::from(dst[k * outputs + o]);
+                        assert!(
+                            (got - naive).abs() <= 1e-5 * (1.0 + naive.abs()),
+                            "{kernel:?}: width {width} output {o} set {k}: {got} vs {naive}"
+                        );
                     }
-                    let got = f64::from(dst[k * outputs + o]);
-                    assert!(
-                        (got - naive).abs() <= 1e-5 * (1.0 + naive.abs()),
-                        "width {width} output {o} set {k}: {got} vs {naive}"
-                    );
                 }
             }
         }

@@ -641,8 +641,9 @@ pub(crate) fn accumulate_word(acc: &mut [f64; 64], word: u64, w: f64) {
 /// words' 128 lanes stay in registers across all sets: blocks of [`F32_BLOCK`] sets are
 /// summed in f32 (one masked add per 16 bits), each block's sums then added to f64 lanes
 /// (within about 1e-7 of the f64 sum: the weights rounded to f32, 16 terms per partial
-/// sum); elsewhere every weight is added in f64, word by word, through
-/// [`accumulate_word`].
+/// sum); on AVX2 the same sums in the same order (so the same values), a word at a time
+/// with its f64 sums in `acc`; elsewhere every weight is added in f64, word by word,
+/// through [`accumulate_word`].
 #[inline]
 pub(crate) fn accumulate_masks<'a>(
     acc: &mut [f64],
@@ -654,6 +655,12 @@ pub(crate) fn accumulate_masks<'a>(
     if is_x86_feature_detected!("avx512f") {
         // SAFETY: the CPU has AVX-512F.
         unsafe { accumulate_masks_avx512(acc, first, count, set) };
+        return;
+    }
+    #[cfg(target_arch = "x86_64")]
+    if is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2.
+        unsafe { accumulate_masks_avx2(acc, first, count, set) };
         return;
     }
     accumulate_masks_f64(acc, first, count, set);
@@ -781,6 +788,74 @@ unsafe fn accumulate_words_avx512<'a, const W: usize>(
     }
 }
 
+/// [`accumulate_masks`] on AVX2: for each word, its 64 lanes in eight f32 registers over
+/// each block of [`F32_BLOCK`] sets (the weight and-ed with the lanes of the set's bits:
+/// adding `+0.0` where a bit is clear leaves a sum of nonnegative weights as skipping it
+/// does, so AVX-512's masked adds' values), each block's sums then added to the f64 sums
+/// in `acc`.
+///
+/// # Safety
+/// The CPU must have AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn accumulate_masks_avx2<'a>(
+    acc: &mut [f64],
+    first: usize,
+    count: usize,
+    set: impl Fn(usize) -> (&'a [u64], f64),
+) {
+    use std::arch::x86_64::*;
+    let bit = |q: i32| {
+        let b = 8 * q;
+        _mm256_setr_epi32(
+            1 << b,
+            1 << (b + 1),
+            1 << (b + 2),
+            1 << (b + 3),
+            1 << (b + 4),
+            1 << (b + 5),
+            1 << (b + 6),
+            1 << (b + 7),
+        )
+    };
+    let bits = [bit(0), bit(1), bit(2), bit(3)];
+    for (i, a) in acc.chunks_exact_mut(64).enumerate() {
+        let mut start = 0;
+        while start < count {
+            let end = (start + F32_BLOCK).min(count);
+            let mut part = [_mm256_setzero_ps(); 8];
+            for s in start..end {
+                let (words, weight) = set(s);
+                if weight == 0.0 {
+                    continue;
+                }
+                let wv = _mm256_set1_ps(weight as f32);
+                let word = words[first + i];
+                for half in 0..2 {
+                    let h = _mm256_set1_epi32((word >> (32 * half)) as u32 as i32);
+                    for (q, &b) in bits.iter().enumerate() {
+                        let lanes = _mm256_cmpeq_epi32(_mm256_and_si256(h, b), b);
+                        let v = &mut part[4 * half + q];
+                        *v = _mm256_add_ps(*v, _mm256_and_ps(wv, _mm256_castsi256_ps(lanes)));
+                    }
+                }
+            }
+            // Lanes `8 v .. 8 v + 8` of the word: f64 sums `8 v ..`, two vectors.
+            for (v, &p) in part.iter().enumerate() {
+                let lo = _mm256_cvtps_pd(_mm256_castps256_ps128(p));
+                let hi = _mm256_cvtps_pd(_mm256_extractf128_ps(p, 1));
+                // SAFETY: 8 lanes from `8 v`, within the word's 64.
+                unsafe {
+                    let at = a.as_mut_ptr().add(8 * v);
+                    _mm256_storeu_pd(at, _mm256_add_pd(_mm256_loadu_pd(at), lo));
+                    _mm256_storeu_pd(at.add(4), _mm256_add_pd(_mm256_loadu_pd(at.add(4)), hi));
+                }
+            }
+            start = end;
+        }
+    }
+}
+
 /// Grow `v` to at least `n` elements (a no-op once it has them).
 pub(crate) fn grow<T: Default + Clone>(v: &mut Vec<T>, n: usize) {
     if v.len() < n {
@@ -801,7 +876,9 @@ mod tests {
     /// The MMSE accumulation (AVX-512 registers where the CPU has them) against adding
     /// each set's weight bit by bit in set order, for odd and even word counts, from the
     /// first word and from the second, with sets of weight zero and more sets than one
-    /// f32 block: the f64 path gives the same bits, the AVX-512 one agrees within 1e-7.
+    /// f32 block: the f64 path gives the same bits, the AVX-512 one agrees within 1e-7,
+    /// and the AVX-512 and AVX2 ones give the bits of their definition (each block of
+    /// [`F32_BLOCK`] sets summed in f32 in set order, then added in f64).
     #[test]
     fn accumulate_masks_matches_bit_by_bit_sums() {
         let mut rng = crate::rng::Rng::stream(9, crate::rng::Domain::User, 0, 0);
@@ -837,6 +914,44 @@ mod tests {
                 }
                 let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
                 assert_eq!(bits(&exact), bits(&want), "{words} words from word {first}");
+                #[cfg(target_arch = "x86_64")]
+                {
+                    let mut blocked = vec![0.25f64; 64 * words];
+                    for (j, a) in blocked.iter_mut().enumerate() {
+                        for block in (0..n).collect::<Vec<_>>().chunks(F32_BLOCK) {
+                            let mut part = 0.0f32;
+                            for &s in block {
+                                if weights[s] != 0.0
+                                    && (sets[s][first + j / 64] >> (j % 64)) & 1 == 1
+                                {
+                                    part += weights[s] as f32;
+                                }
+                            }
+                            *a += f64::from(part);
+                        }
+                    }
+                    if is_x86_feature_detected!("avx512f") {
+                        assert_eq!(
+                            bits(&got),
+                            bits(&blocked),
+                            "AVX-512, {words} words from {first}"
+                        );
+                    }
+                    if is_x86_feature_detected!("avx2") {
+                        let mut avx2 = vec![0.25f64; 64 * words];
+                        // SAFETY: the CPU has AVX2.
+                        unsafe {
+                            accumulate_masks_avx2(&mut avx2, first, n, |s| {
+                                (&sets[s][..], weights[s])
+                            })
+                        };
+                        assert_eq!(
+                            bits(&avx2),
+                            bits(&blocked),
+                            "AVX2, {words} words from {first}"
+                        );
+                    }
+                }
                 for (j, (g, w)) in got.iter().zip(&want).enumerate() {
                     assert!(
                         (g - w).abs() <= 1e-7,
@@ -955,11 +1070,31 @@ mod tests {
     }
 
     /// The panel kernel against a naive f64 matrix-vector product, for every vector count,
-    /// a row count that is not a multiple of the panel, inputs half zero (skipped columns),
-    /// and on a team of 2 threads bit-identical to no team.
+    /// a row count that is not a multiple of the panel, inputs a third zero (skipped
+    /// columns) or all zero, and bit for bit against each output's fused multiply-adds
+    /// over the live columns in order, and on a team of 2 threads bit-identical to no
+    /// team.
     #[test]
     fn panel_dot_matches_naive_and_any_team() {
         let (rows, cols) = (300, 1000);
+        {
+            let packed = pack_panels(&vec![1.0; rows * cols], rows, cols);
+            let mut a = vec![f32::NAN; rows];
+            let mut scratch = PanelScratch::with_capacity(rows, cols, 1);
+            let x = vec![0.0; cols];
+            let weight = PanelWeight::F32(&packed);
+            panel_dot_par(
+                weight,
+                rows,
+                cols,
+                &x,
+                1,
+                &mut a,
+                &mut scratch,
+                Threads::Seq,
+            );
+            assert!(a.iter().all(|&v| v == 0.0), "no live column");
+        }
         let w: Vec<f32> = (0..rows * cols)
             .map(|i| ((i * 37 % 101) as f32 - 50.0) / 70.0)
             .collect();
@@ -995,6 +1130,15 @@ mod tests {
                     let got = f64::from(a[c * rows + o]);
                     assert!(
                         (got - want).abs() <= 1e-4 * (1.0 + want.abs()),
+                        "k {k} c {c} o {o}"
+                    );
+                    let live = (0..cols).filter(|j| (0..k).any(|c| x[c * cols + j] != 0.0));
+                    let fused = live.fold(0.0f32, |acc, j| {
+                        x[c * cols + j].mul_add(w[o * cols + j], acc)
+                    });
+                    assert_eq!(
+                        a[c * rows + o].to_bits(),
+                        fused.to_bits(),
                         "k {k} c {c} o {o}"
                     );
                 }

@@ -689,13 +689,19 @@ impl MaskedMlp {
                 *v += b;
             }
             if l + 1 < n_layers {
-                for j in 0..layer.n_out {
-                    let z = value[j];
+                crate::kernels::grow(&mut ws.jac_d, layer.n_out);
+                let d = &mut ws.jac_d[..layer.n_out];
+                for (j, (v, d)) in value.iter_mut().zip(d.iter_mut()).enumerate() {
+                    let z = *v;
                     let s = self.unit_scale(l, j, 0, mask);
-                    let d = self.activation.derivative(z) * s;
-                    value[j] = self.activation.apply(z) * s;
-                    for t in 0..n_in {
-                        tangents[t * layer.n_out + j] *= d;
+                    *d = self.activation.derivative(z) * s;
+                    *v = self.activation.apply(z) * s;
+                }
+                // Tangent by tangent (each a contiguous column), not unit by unit across
+                // them.
+                for column in tangents.chunks_exact_mut(layer.n_out).take(n_in) {
+                    for (t, &d) in column.iter_mut().zip(&*d) {
+                        *t *= d;
                     }
                 }
                 std::mem::swap(&mut ws.jac_a, &mut ws.jac_b);
@@ -992,6 +998,8 @@ pub struct Workspace {
     dz_b: Vec<f32>,
     pub(crate) jac_a: Vec<f32>,
     jac_b: Vec<f32>,
+    /// A layer's activation derivatives (times its mask scale) in the Jacobian.
+    jac_d: Vec<f32>,
     rows_scratch: Vec<f32>,
     /// Per layer, the `dZ` kept by a deferred weight gradient (`n_out × batch`).
     dz_kept: Vec<Vec<f32>>,

@@ -572,17 +572,24 @@ fn apply_batch(
 
 /// `dst = src + Σ f · piece` over `pieces` (each at least as long as `dst`, at most
 /// [`ROW_BLOCK`] values), in their order, lane by lane: each term a product, then a sum.
-/// In eight AVX-512 registers where the CPU has them (the same values).
+/// In eight AVX-512 registers where the CPU has them, or in eight AVX2 registers for
+/// each 64 rows (the same values).
 pub(super) fn add_pieces<'a>(
     src: &[f32],
     dst: &mut [f32],
-    pieces: impl Iterator<Item = (&'a [f32], f32)>,
+    pieces: impl Iterator<Item = (&'a [f32], f32)> + Clone,
 ) {
     assert!(src.len() == dst.len() && dst.len() <= ROW_BLOCK);
     #[cfg(target_arch = "x86_64")]
     if is_x86_feature_detected!("avx512f") {
         // SAFETY: the CPU has AVX-512F.
         unsafe { add_pieces_avx512(src, dst, pieces) };
+        return;
+    }
+    #[cfg(target_arch = "x86_64")]
+    if is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2.
+        unsafe { add_pieces_avx2(src, dst, pieces) };
         return;
     }
     dst.copy_from_slice(src);
@@ -636,6 +643,76 @@ unsafe fn add_pieces_avx512<'a>(
     }
 }
 
+/// [`add_pieces`] on AVX2: each 64 rows in eight registers from `src` to `dst`, a pass
+/// over the pieces per 64 rows.
+///
+/// # Safety
+/// The CPU must have AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn add_pieces_avx2<'a>(
+    src: &[f32],
+    dst: &mut [f32],
+    pieces: impl Iterator<Item = (&'a [f32], f32)> + Clone,
+) {
+    use std::arch::x86_64::*;
+    const H: usize = 64;
+    let n = dst.len();
+    assert!(src.len() == n && n <= ROW_BLOCK);
+    let mut r0 = 0;
+    while r0 < n {
+        let m = (n - r0).min(H);
+        if m == H {
+            // SAFETY: rows `r0 .. r0 + 64` are within `src`, `dst` and every piece
+            // (asserted at least `n` long).
+            unsafe {
+                let mut acc: [__m256; 8] =
+                    std::array::from_fn(|v| _mm256_loadu_ps(src.as_ptr().add(r0 + 8 * v)));
+                for (piece, f) in pieces.clone() {
+                    assert!(piece.len() >= n);
+                    let f = _mm256_set1_ps(f);
+                    for (v, a) in acc.iter_mut().enumerate() {
+                        let w = _mm256_loadu_ps(piece.as_ptr().add(r0 + 8 * v));
+                        *a = _mm256_add_ps(*a, _mm256_mul_ps(f, w));
+                    }
+                }
+                for (v, a) in acc.iter().enumerate() {
+                    _mm256_storeu_ps(dst.as_mut_ptr().add(r0 + 8 * v), *a);
+                }
+            }
+        } else {
+            // Lane `t` of register `v` is row `r0 + 8 v + t`: on below `n`.
+            let lanes: [__m256i; 8] = std::array::from_fn(|v| {
+                let k = m.saturating_sub(8 * v).min(8) as i32;
+                _mm256_cmpgt_epi32(
+                    _mm256_set1_epi32(k),
+                    _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7),
+                )
+            });
+            // SAFETY: each masked load and store touches rows below `n` only (a register
+            // with no lane on touches no memory; its address is only computed).
+            unsafe {
+                let at = |p: *const f32, v: usize| p.wrapping_add(r0 + 8 * v);
+                let mut acc: [__m256; 8] =
+                    std::array::from_fn(|v| _mm256_maskload_ps(at(src.as_ptr(), v), lanes[v]));
+                for (piece, f) in pieces.clone() {
+                    assert!(piece.len() >= n);
+                    let f = _mm256_set1_ps(f);
+                    for (v, a) in acc.iter_mut().enumerate() {
+                        let w = _mm256_maskload_ps(at(piece.as_ptr(), v), lanes[v]);
+                        *a = _mm256_add_ps(*a, _mm256_mul_ps(f, w));
+                    }
+                }
+                for (v, a) in acc.iter().enumerate() {
+                    let p = dst.as_mut_ptr().wrapping_add(r0 + 8 * v);
+                    _mm256_maskstore_ps(p, lanes[v], *a);
+                }
+            }
+        }
+        r0 += m;
+    }
+}
+
 /// Add to a base column the effect of mask bit `pos` having just flipped to `on`:
 /// `± fold_j W[:, j]` when the bit belongs to the first masked activation (nothing
 /// otherwise).
@@ -670,8 +747,8 @@ mod tests {
     use super::*;
     use crate::rng::Rng;
 
-    /// [`add_pieces`] (in AVX-512 registers where the CPU has them) against the portable
-    /// loop bit for bit: 1 to [`ROW_BLOCK`] rows, no piece to forty, pieces longer than
+    /// [`add_pieces`] (in AVX-512 or AVX2 registers where the CPU has them) against the
+    /// portable loop bit for bit: 1 to [`ROW_BLOCK`] rows, no piece to forty, pieces longer than
     /// the rows, factors of both signs, values of mixed magnitude.
     #[test]
     fn pieces_add_as_the_portable_loop() {
@@ -699,6 +776,14 @@ mod tests {
                 }
                 let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
                 assert_eq!(bits(&got), bits(&want), "{n} rows, {flips} pieces");
+                #[cfg(target_arch = "x86_64")]
+                if is_x86_feature_detected!("avx2") {
+                    let mut avx2 = vec![f32::NAN; n];
+                    let pieces = pieces.iter().map(|(p, f)| (&p[..], *f));
+                    // SAFETY: the CPU has AVX2.
+                    unsafe { add_pieces_avx2(&src, &mut avx2, pieces) };
+                    assert_eq!(bits(&avx2), bits(&want), "AVX2, {n} rows, {flips} pieces");
+                }
             }
         }
     }

@@ -805,20 +805,7 @@ unsafe fn accumulate_masks_avx2<'a>(
     set: impl Fn(usize) -> (&'a [u64], f64),
 ) {
     use std::arch::x86_64::*;
-    let bit = |q: i32| {
-        let b = 8 * q;
-        _mm256_setr_epi32(
-            1 << b,
-            1 << (b + 1),
-            1 << (b + 2),
-            1 << (b + 3),
-            1 << (b + 4),
-            1 << (b + 5),
-            1 << (b + 6),
-            1 << (b + 7),
-        )
-    };
-    let bits = [bit(0), bit(1), bit(2), bit(3)];
+    let bits = byte_lane_bits();
     for (i, a) in acc.chunks_exact_mut(64).enumerate() {
         let mut start = 0;
         while start < count {
@@ -834,9 +821,8 @@ unsafe fn accumulate_masks_avx2<'a>(
                 for half in 0..2 {
                     let h = _mm256_set1_epi32((word >> (32 * half)) as u32 as i32);
                     for (q, &b) in bits.iter().enumerate() {
-                        let lanes = _mm256_cmpeq_epi32(_mm256_and_si256(h, b), b);
                         let v = &mut part[4 * half + q];
-                        *v = _mm256_add_ps(*v, _mm256_and_ps(wv, _mm256_castsi256_ps(lanes)));
+                        *v = _mm256_add_ps(*v, _mm256_and_ps(wv, byte_lanes(h, b)));
                     }
                 }
             }
@@ -854,6 +840,39 @@ unsafe fn accumulate_masks_avx2<'a>(
             start = end;
         }
     }
+}
+
+/// For spreading mask bits to AVX2 lanes: `bits[q]` holds bit `8 q + t` in lane `t`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+pub(crate) fn byte_lane_bits() -> [std::arch::x86_64::__m256i; 4] {
+    use std::arch::x86_64::*;
+    std::array::from_fn(|q| {
+        let b = 8 * q as i32;
+        _mm256_setr_epi32(
+            1 << b,
+            1 << (b + 1),
+            1 << (b + 2),
+            1 << (b + 3),
+            1 << (b + 4),
+            1 << (b + 5),
+            1 << (b + 6),
+            1 << (b + 7),
+        )
+    })
+}
+
+/// All ones in lane `t` where bit `8 q + t` of `h` (a 32-bit word in every lane) is set,
+/// zero elsewhere; `bits` is [`byte_lane_bits`]`()[q]`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+pub(crate) fn byte_lanes(
+    h: std::arch::x86_64::__m256i,
+    bits: std::arch::x86_64::__m256i,
+) -> std::arch::x86_64::__m256 {
+    use std::arch::x86_64::*;
+    _mm256_castsi256_ps(_mm256_cmpeq_epi32(_mm256_and_si256(h, bits), bits))
 }
 
 /// Grow `v` to at least `n` elements (a no-op once it has them).

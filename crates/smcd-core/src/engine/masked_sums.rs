@@ -10,6 +10,7 @@
 
 use std::arch::x86_64::*;
 
+use crate::kernels::{byte_lane_bits, byte_lanes};
 use crate::mlp::{Layer, MaskEntry};
 
 /// The most outputs summed this way; wider outputs take the tables (a look-up then
@@ -157,27 +158,14 @@ unsafe fn sums_of_avx2<const N: usize, const A: usize>(
 ) {
     assert!(rows.len() >= N * stride && stride >= 64 * words.len());
     assert!(A == 2 || A == 4);
-    let bit = |q: i32| {
-        let b = 8 * q;
-        _mm256_setr_epi32(
-            1 << b,
-            1 << (b + 1),
-            1 << (b + 2),
-            1 << (b + 3),
-            1 << (b + 4),
-            1 << (b + 5),
-            1 << (b + 6),
-            1 << (b + 7),
-        )
-    };
-    let bits = [bit(0), bit(1), bit(2), bit(3)];
+    let bits = byte_lane_bits();
     let mut acc = [[_mm256_setzero_ps(); A]; N];
     for (wi, &word) in words.iter().enumerate() {
         for half in 0..2 {
             let h = _mm256_set1_epi32((word >> (32 * half)) as u32 as i32);
             for (q, &b) in bits.iter().enumerate() {
                 let v = 4 * half + q;
-                let lanes = _mm256_castsi256_ps(_mm256_cmpeq_epi32(_mm256_and_si256(h, b), b));
+                let lanes = byte_lanes(h, b);
                 for (o, acc) in acc.iter_mut().enumerate() {
                     // SAFETY: 8 values from `o · stride + 64 wi + 8 v`, within the row
                     // (asserted).

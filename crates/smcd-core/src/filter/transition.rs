@@ -82,13 +82,9 @@ pub(super) fn flip_chunk(
                 let v = splitmix64(key.wrapping_add((drawn + i as u64).wrapping_mul(GOLDEN)));
                 // U = 2 - [1, 2) is uniform on (0, 1] in steps of 2^-52.
                 let u = 2.0 - f64::from_bits((v >> 12) | 0x3FF0_0000_0000_0000);
-                // ln U / ln(1 - q) ≥ 0; truncation is the floor, huge gaps capped at
-                // 2^62 (past any chunk's bits).
-                let g = (ln_unit(u) * inv_log).min(GAP_CAP);
-                // SAFETY: `g` is finite, in [0, 2^62] (u ∈ (0, 1], so ln U ≤ 0 and
-                // 1 / ln(1 - q) < 0), so its truncation fits an i64; unchecked, the
-                // conversion is one vector instruction.
-                *gap = unsafe { g.to_int_unchecked::<i64>() } as u64;
+                // ln U / ln(1 - q) ≥ 0 (u ∈ (0, 1], so ln U ≤ 0, and 1 / ln(1 - q) < 0),
+                // huge gaps capped at 2^51 (past any chunk's bits).
+                *gap = gap_floor((ln_unit(u) * inv_log).min(GAP_CAP));
             }
             drawn += batch as u64;
             next = 0;
@@ -127,8 +123,21 @@ pub(super) struct ChunkFlips {
     pub(super) chunk: u64,
 }
 
-/// The largest gap drawn (2^62): past any chunk's bits, exact in f64 and in i64.
-const GAP_CAP: f64 = 4_611_686_018_427_387_904.0;
+/// The largest gap drawn (2^51): past any chunk's bits, and below 2^52, where
+/// [`gap_floor`] holds.
+const GAP_CAP: f64 = 2_251_799_813_685_248.0;
+
+/// `⌊g⌋` for `g` in `[-0, 2^51]`, in operations that vectorise without AVX-512 (which
+/// alone converts f64 lanes to integers): `g + 2^52` rounds `g` to the nearest integer
+/// `r` in the low bits of its mantissa (spacing 1 there), and the floor is `r`, or
+/// `r - 1` where `r > g`. Before, a truncating conversion that AVX2 does one lane at a
+/// time (the same values below 2^51).
+#[inline(always)]
+fn gap_floor(g: f64) -> u64 {
+    const TWO_52: f64 = 4_503_599_627_370_496.0;
+    let r = g + TWO_52;
+    r.to_bits().wrapping_sub(TWO_52.to_bits()) - u64::from(r - TWO_52 > g)
+}
 
 /// The SplitMix64 increment (the golden ratio in 64 bits).
 const GOLDEN: u64 = 0x9E37_79B9_7F4A_7C15;
@@ -326,4 +335,41 @@ pub(super) fn entry_parts(e: u64) -> (usize, usize, bool) {
         e as u32 as usize,
         e >> 63 == 1,
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The magic-number floor against the truncating conversion (the floor for `g ≥ 0`),
+    /// at ties, on both sides of integers, across the exponents up to the cap.
+    #[test]
+    fn gap_floor_is_the_truncation_up_to_the_cap() {
+        let mut cases = vec![-0.0, 0.0, f64::MIN_POSITIVE, 0.25, 0.5, 1.0, GAP_CAP];
+        for e in 0..=51 {
+            let k = (1u64 << e) as f64;
+            for base in [k, k + 1.0, k * 1.5, k - 1.0] {
+                if (0.0..=GAP_CAP).contains(&base) {
+                    cases.extend([
+                        base,
+                        base + 0.5,
+                        base - 0.5,
+                        base.next_up(),
+                        base.next_down(),
+                    ]);
+                }
+            }
+        }
+        let mut s = 0x1234_5678_9abc_def0u64;
+        for _ in 0..100_000 {
+            s = splitmix64(s);
+            // Uniform exponents: 2^[0, 51) times a mantissa in [1, 2).
+            let m = f64::from_bits((s >> 12) | 0x3FF0_0000_0000_0000);
+            cases.push((m * ((1u64 << (s % 51)) as f64)).min(GAP_CAP));
+            cases.push(m - 1.0);
+        }
+        for g in cases.into_iter().filter(|g| (0.0..=GAP_CAP).contains(g)) {
+            assert_eq!(gap_floor(g), g as u64, "g = {g:?}");
+        }
+    }
 }

@@ -12,6 +12,7 @@ use crate::team::{Threads, chunks_mut, for_each_chunk_mut};
 
 #[cfg(target_arch = "x86_64")]
 pub(crate) mod bf16;
+pub(crate) mod panel_gemm;
 
 /// `0/1` as f32 for every bit of a byte, least significant bit first.
 static BYTE_BITS: [[f32; 8]; 256] = {

@@ -614,6 +614,19 @@ impl MaskedMlp {
         jac: &mut [f32],
         ws: &mut Workspace,
     ) -> Result<()> {
+        self.input_jacobian_with_panels(x, mask, jac, ws, &[])
+    }
+
+    /// [`MaskedMlp::input_jacobian_into`] with some layers' weights in panels (see
+    /// [`MaskedMlp::jacobian_from`]).
+    pub(crate) fn input_jacobian_with_panels(
+        &self,
+        x: &[f32],
+        mask: Mask<'_>,
+        jac: &mut [f32],
+        ws: &mut Workspace,
+        panels: &[Vec<f32>],
+    ) -> Result<()> {
         check_len("input length (n_in)", self.n_in(), x.len())?;
         check_finite_f32("input", x)?;
         if matches!(mask, Mask::PerSample(_)) {
@@ -641,19 +654,23 @@ impl MaskedMlp {
         for i in 0..n_in {
             cur[(i + 1) * n_in + i] = 1.0;
         }
-        self.jacobian_from(0, mask, jac, ws);
+        self.jacobian_from(0, mask, jac, ws, panels);
         Ok(())
     }
 
     /// Forward-mode Jacobian from layer `from` on: `ws.jac_a` holds the input of layer
     /// `from` and its tangents, `[value | ∂/∂x_1 | …]` column-major, in the network's
-    /// (standardised) units; `jac` is written in raw units, `∂y/∂x`.
+    /// (standardised) units; `jac` is written in raw units, `∂y/∂x`. `panels[l]`, where
+    /// present and not empty, is layer `l`'s weight in panels ([`crate::kernels::pack_panels`],
+    /// a filter's prefix keeps them): its product with more than four columns then reads
+    /// only the live units' columns ([`crate::kernels::panel_gemm`]).
     pub(crate) fn jacobian_from(
         &self,
         from: usize,
         mask: Mask<'_>,
         jac: &mut [f32],
         ws: &mut Workspace,
+        panels: &[Vec<f32>],
     ) {
         let n_in = self.n_in();
         let cols = n_in + 1;
@@ -674,6 +691,16 @@ impl MaskedMlp {
                     cols,
                     dst,
                     &mut ws.rows_scratch,
+                );
+            } else if let Some(packed) = panels.get(l).filter(|p| !p.is_empty()) {
+                crate::kernels::panel_gemm::panel_gemm(
+                    packed,
+                    layer.n_out,
+                    layer.n_in,
+                    src,
+                    cols,
+                    dst,
+                    &mut ws.jac_panels,
                 );
             } else {
                 // Fixed blocks of rows, on rayon's threads when the product is large (a
@@ -1000,6 +1027,8 @@ pub struct Workspace {
     jac_b: Vec<f32>,
     /// A layer's activation derivatives (times its mask scale) in the Jacobian.
     jac_d: Vec<f32>,
+    /// The Jacobian's products from panels.
+    jac_panels: crate::kernels::panel_gemm::PanelGemmScratch,
     rows_scratch: Vec<f32>,
     /// Per layer, the `dZ` kept by a deferred weight gradient (`n_out × batch`).
     dz_kept: Vec<Vec<f32>>,

@@ -708,6 +708,12 @@ impl Engine {
         }
     }
 
+    /// The prefix layers' weights in f32 panels, for the Jacobian's products (see
+    /// [`MaskedMlp::jacobian_from`]); empty where there are none.
+    pub(crate) fn jacobian_panels(&self) -> &[Vec<f32>] {
+        self.prefix.jacobian_panels()
+    }
+
     /// The start of the input Jacobian at `x` under `mask` from the prefix, when the
     /// prefix was last computed at exactly `x` (see [`Prefix::jacobian_start`]).
     pub(crate) fn cached_jacobian_start(

@@ -209,6 +209,15 @@ impl Prefix {
         &self.input[..model.layers[self.end].n_out]
     }
 
+    /// Layer `l`'s weight in f32 panels for `l` in `1 ..= end`, in the model's column
+    /// order (none when layer 1's columns are in the block sums' order).
+    pub(super) fn jacobian_panels(&self) -> &[Vec<f32>] {
+        match self.block_sums {
+            None => &self.panels,
+            Some(_) => &[],
+        }
+    }
+
     /// If the prefix was last computed at exactly `x` with tangents, write the first
     /// masked activation (`first`) under `mask`, value and tangents (`[value | ∂/∂x_i]`),
     /// into `ws.jac_a`, so that the Jacobian can continue from the layer after it; returns

@@ -730,10 +730,16 @@ impl SmcdFilter {
         };
         match self.engine.cached_jacobian_start(&model, net_x, mmse, ws) {
             Some(from) => {
-                model.jacobian_from(from, Mask::Shared(mmse), jac, ws);
+                model.jacobian_from(from, Mask::Shared(mmse), jac, ws, &[]);
                 Ok(())
             }
-            None => model.input_jacobian_into(x, Mask::Shared(mmse), jac, ws),
+            None => model.input_jacobian_with_panels(
+                x,
+                Mask::Shared(mmse),
+                jac,
+                ws,
+                self.engine.jacobian_panels(),
+            ),
         }
     }
 }

@@ -662,8 +662,9 @@ impl MaskedMlp {
     /// `from` and its tangents, `[value | ∂/∂x_1 | …]` column-major, in the network's
     /// (standardised) units; `jac` is written in raw units, `∂y/∂x`. `panels[l]`, where
     /// present and not empty, is layer `l`'s weight in panels ([`crate::kernels::pack_panels`],
-    /// a filter's prefix keeps them): its product with more than four columns then reads
-    /// only the live units' columns ([`crate::kernels::panel_gemm`]).
+    /// a filter's prefix keeps them): in a ReLU network (about half the units dead, value
+    /// and tangents) its product with more than four columns then reads only the live
+    /// units' columns ([`crate::kernels::panel_gemm`]).
     pub(crate) fn jacobian_from(
         &self,
         from: usize,
@@ -692,7 +693,10 @@ impl MaskedMlp {
                     dst,
                     &mut ws.rows_scratch,
                 );
-            } else if let Some(packed) = panels.get(l).filter(|p| !p.is_empty()) {
+            } else if let Some(packed) = panels
+                .get(l)
+                .filter(|p| !p.is_empty() && self.activation == Activation::Relu)
+            {
                 crate::kernels::panel_gemm::panel_gemm(
                     packed,
                     layer.n_out,

@@ -29,7 +29,8 @@ pub(crate) struct PanelGemmScratch {
 /// `k` vectors `x` (column-major `cols × k`); `out` is column-major `rows × k`. Columns
 /// where every vector is zero are skipped (not read); each output sums the others' terms
 /// by fused multiply-adds in increasing `j`, the same bits for any thread count. The
-/// panels are split over rayon's threads outside a team item.
+/// panels are split over rayon's threads outside a team item when the product is large
+/// (as [`super::matmul_rows`]: a small one is done before the threads would wake).
 ///
 /// [`pack_panels`]: super::pack_panels
 pub(crate) fn panel_gemm(
@@ -75,7 +76,8 @@ pub(crate) fn panel_gemm(
             blk,
         })
     };
-    run_panels(&mut blocks[..panels * stride], stride, &one);
+    let parallel = rows * nl * k >= 1 << 20;
+    run_panels(&mut blocks[..panels * stride], stride, parallel, &one);
     for (p, blk) in blocks[..panels * stride].chunks(stride).enumerate() {
         let (r0, n) = (p * PANEL, (rows - p * PANEL).min(PANEL));
         for c in 0..k {
@@ -84,9 +86,14 @@ pub(crate) fn panel_gemm(
     }
 }
 
-/// `one(p, block)` for every panel's block, split in halves over rayon's threads when
-/// there are several panels and this is not a team item.
-fn run_panels(blocks: &mut [f32], stride: usize, one: &(impl Fn(usize, &mut [f32]) + Sync)) {
+/// `one(p, block)` for every panel's block; with `parallel`, split in halves over rayon's
+/// threads when there are several panels and this is not a team item.
+fn run_panels(
+    blocks: &mut [f32],
+    stride: usize,
+    parallel: bool,
+    one: &(impl Fn(usize, &mut [f32]) + Sync),
+) {
     fn split(
         blocks: &mut [f32],
         p0: usize,
@@ -107,7 +114,13 @@ fn run_panels(blocks: &mut [f32], stride: usize, one: &(impl Fn(usize, &mut [f32
             one(p0 + i, blk);
         }
     }
-    split(blocks, 0, stride, one);
+    if parallel {
+        split(blocks, 0, stride, one);
+    } else {
+        for (p, blk) in blocks.chunks_mut(stride).enumerate() {
+            one(p, blk);
+        }
+    }
 }
 
 /// One panel: `blk[c][r]` (column `c` at `c · PANEL`) for the padded vectors `c`.
@@ -193,12 +206,14 @@ mod tests {
     fn panel_gemm_is_the_fused_sums_over_live_columns() {
         let mut rng = Rng::from_seed(11);
         let mut scratch = PanelGemmScratch::default();
+        // The last shape is large enough to split the panels over the threads.
         for (rows, cols, k) in [
             (1, 1, 1),
             (128, 64, 6),
             (300, 97, 50),
             (41, 130, 7),
             (256, 5, 13),
+            (700, 400, 10),
         ] {
             let w: Vec<f32> = (0..rows * cols).map(|_| rng.normal() as f32).collect();
             let packed = pack_panels(&w, rows, cols);
@@ -219,12 +234,14 @@ mod tests {
                 }
                 let mut out = vec![f32::INFINITY; rows * k];
                 panel_gemm(&packed, rows, cols, &x, k, &mut out, &mut scratch);
+                let live: Vec<usize> = (0..cols)
+                    .filter(|&j| (0..k).any(|c| x[c * cols + j] != 0.0))
+                    .collect();
                 for c in 0..k {
                     for o in 0..rows {
-                        let live = (0..cols).filter(|&j| (0..k).any(|c| x[c * cols + j] != 0.0));
                         let mut fused = 0.0f32;
                         let mut exact = 0.0f64;
-                        for j in live {
+                        for &j in &live {
                             let (xv, wv) = (x[c * cols + j], w[o * cols + j]);
                             fused = xv.mul_add(wv, fused);
                             exact += f64::from(xv) * f64::from(wv);

@@ -720,7 +720,7 @@ impl MaskedMlp {
                 *v += b;
             }
             if l + 1 < n_layers {
-                crate::kernels::grow(&mut ws.jac_d, layer.n_out);
+                grow(&mut ws.jac_d, layer.n_out);
                 let d = &mut ws.jac_d[..layer.n_out];
                 for (j, (v, d)) in value.iter_mut().zip(d.iter_mut()).enumerate() {
                     let z = *v;

@@ -8,7 +8,7 @@
 //! The sums are a register-blocked GEMM: `R` vectors of rows by `T` vectors of the input,
 //! each panel's live rows reused from L1 across the groups of `T`.
 
-use super::{PANEL, grow};
+use super::{PANEL, grow, live_columns};
 
 /// Vectors of the input per register block (zero-padded past the last).
 const T: usize = 6;
@@ -19,6 +19,8 @@ const R: usize = 2;
 #[derive(Debug, Default, Clone)]
 pub(crate) struct PanelGemmScratch {
     live: Vec<u32>,
+    /// The live columns' `k` values each, as [`live_columns`] writes them.
+    live_x: Vec<f32>,
     /// The live entries of the input by groups of `T` vectors: `[group][live][T]`.
     grouped: Vec<f32>,
     /// One block of `PANEL` rows × the padded vectors per panel.
@@ -47,20 +49,24 @@ pub(crate) fn panel_gemm(
     assert!(out.len() >= rows * k);
     let PanelGemmScratch {
         live,
+        live_x,
         grouped,
         blocks,
     } = scratch;
+    // Room for every column once, so that a step with more live columns allocates nothing.
     live.clear();
     live.reserve(cols);
-    live.extend((0..cols as u32).filter(|&j| (0..k).any(|c| x[c * cols + j as usize] != 0.0)));
+    live_x.clear();
+    live_x.reserve(cols * k);
+    live_columns(x, cols, k, live, live_x);
     let (nl, groups) = (live.len(), k.div_ceil(T));
     grow(grouped, groups * cols * T);
     for g in 0..groups {
         let dst = &mut grouped[g * nl * T..(g + 1) * nl * T];
-        for (l, &j) in live.iter().enumerate() {
+        for l in 0..nl {
             for t in 0..T {
                 let c = g * T + t;
-                dst[l * T + t] = if c < k { x[c * cols + j as usize] } else { 0.0 };
+                dst[l * T + t] = if c < k { live_x[l * k + c] } else { 0.0 };
             }
         }
     }

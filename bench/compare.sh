@@ -47,6 +47,10 @@ print(f"  {label:<22} ESS {smcd['ess_median']:7.1f}  ancestors {smcd['distinct_a
       f"  smcd {s:8.3f} ms  after a jacobian {smcd['median_step_after_jacobian_ms']:.3f} ms"
       f"  jacobian {smcd['median_jacobian_ms']:.4f} ms"
       f"  gemm-only {smcd['gemm_only_ms']:.3f} ms  {ratios}")
+ph = smcd.get("median_phase_ms", {})
+order = ["prefix", "bases", "transition", "weighting", "estimates", "resampling"]
+if ph:
+    print("    phases (median ms): " + ", ".join(f"{k} {ph[k]:.3f}" for k in order if k in ph))
 PY
 }
 if want steps; then

@@ -81,7 +81,9 @@ pub mod weights;
 
 pub use adapt::{Adapter, EvalAdapter, GdAdapter, GdConfig, ModelView, SmcdAdapter};
 pub use error::{Error, Result};
-pub use filter::{FilterConfig, MaskInit, PredictMode, SigmaObs, SmcdFilter, StepReport};
+pub use filter::{
+    FilterConfig, MaskInit, PredictMode, SigmaObs, SmcdFilter, StepPhases, StepReport,
+};
 pub use mlp::{
     Activation, Gradients, Layer, Mask, MaskEntry, MaskLayout, MaskSpec, MaskedMlp, Workspace,
 };

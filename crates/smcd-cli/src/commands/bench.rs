@@ -14,7 +14,9 @@ use safetensors::{Dtype, SafeTensors};
 use serde_json::json;
 use smcd_core::plan::{Method, PeerWorkload, bench_plan};
 use smcd_core::rng::Rng;
-use smcd_core::{Activation, FilterConfig, Layer, MaskSpec, MaskedMlp, Resampling, SmcdFilter};
+use smcd_core::{
+    Activation, FilterConfig, Layer, MaskSpec, MaskedMlp, Resampling, SmcdFilter, StepPhases,
+};
 
 use crate::cli::BenchArgs;
 
@@ -225,11 +227,36 @@ struct Timings {
     jacobian_ms: f64,
     step_plus_jacobian_ms: f64,
     gemm_ms: f64,
+    /// Each phase's median over the back-to-back steps (`SmcdFilter::last_step_phases`),
+    /// in the order of [`PHASES`].
+    phases_ms: [f64; 6],
     ess_median: f64,
     distinct_ancestors_median: f64,
     /// Bases a step evaluated in full: the related families' roots, every family, or
     /// every particle (see `SmcdFilter::evaluated_family_bases`).
     evaluated_bases_median: f64,
+}
+
+/// The phases of a step as `smcd bench` names them (the fields of [`StepPhases`]).
+const PHASES: [&str; 6] = [
+    "prefix",
+    "bases",
+    "transition",
+    "weighting",
+    "estimates",
+    "resampling",
+];
+
+fn phase_ms(p: &StepPhases) -> [f64; 6] {
+    [
+        p.prefix,
+        p.bases,
+        p.transition,
+        p.weighting,
+        p.estimates,
+        p.resampling,
+    ]
+    .map(|d| d.as_secs_f64() * 1e3)
 }
 
 fn measure(args: &BenchArgs, workload: Workload, threads: usize) -> Result<Timings> {
@@ -257,14 +284,22 @@ fn measure(args: &BenchArgs, workload: Workload, threads: usize) -> Result<Timin
             &workload.y[i * n_out..(i + 1) * n_out],
         )
     };
-    // The steps back to back, as the peers time theirs.
+    // The steps back to back, as the peers time theirs (with their phases, which cost
+    // seven clock reads a step).
+    let mut phases: [Vec<f64>; 6] = Default::default();
     let mut filter = SmcdFilter::new(Arc::clone(&model), config.clone())?;
+    filter.set_phase_timing(true);
     for i in 0..total.min(workload.rows) {
         let (x, z) = obs(i);
         let t0 = Instant::now();
         let report = filter.step(x, z)?;
         if i >= WARM_UP_STEPS {
             step_t.push(t0.elapsed().as_secs_f64() * 1e3);
+            if let Some(p) = filter.last_step_phases() {
+                for (v, ms) in phases.iter_mut().zip(phase_ms(&p)) {
+                    v.push(ms);
+                }
+            }
             ess.push(report.ess);
             ancestors.push(filter.n_families() as f64);
             evaluated.push(filter.evaluated_family_bases().unwrap_or(n) as f64);
@@ -325,6 +360,7 @@ fn measure(args: &BenchArgs, workload: Workload, threads: usize) -> Result<Timin
     Ok(Timings {
         filter_peak_rss_mib,
         step_ms: median(&mut step_t),
+        phases_ms: phases.map(|mut v| median(&mut v)),
         step_after_jacobian_ms: median(&mut after_jac_t),
         jacobian_ms: median(&mut jac_t),
         step_plus_jacobian_ms: median(&mut both_t),
@@ -483,6 +519,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         "steps": args.steps,
         "median_step_ms": t.step_ms,
         "median_step_after_jacobian_ms": t.step_after_jacobian_ms,
+        "median_phase_ms": PHASES.iter().zip(t.phases_ms).map(|(k, v)| (k.to_string(), json!(v))).collect::<serde_json::Map<_, _>>(),
         "particle_steps_per_s": args.particles as f64 / (t.step_ms * 1e-3),
         "ess_median": t.ess_median,
         "distinct_ancestors_median": t.distinct_ancestors_median,
@@ -520,6 +557,12 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         "  median bases evaluated in full {:>5.0}   (the rest corrected from a relative's)",
         t.evaluated_bases_median
     );
+    let phases: Vec<String> = PHASES
+        .iter()
+        .zip(t.phases_ms)
+        .map(|(k, v)| format!("{k} {v:.3}"))
+        .collect();
+    println!("  median phases (ms)        {}", phases.join(", "));
     println!(
         "  median step after a Jacobian {:>7.3} ms  (each after the last one's Jacobian)",
         t.step_after_jacobian_ms

@@ -173,4 +173,24 @@ fn a_workload_runs_and_reports_what_the_filter_met() {
     ] {
         assert!(v[key].as_f64().unwrap() > 0.0, "{key} = {}", v[key]);
     }
+    // The step's phases, each a median over the same steps.
+    let phases = v["median_phase_ms"].as_object().unwrap();
+    let mut names: Vec<&str> = phases.keys().map(String::as_str).collect();
+    names.sort_unstable();
+    assert_eq!(
+        names,
+        [
+            "bases",
+            "estimates",
+            "prefix",
+            "resampling",
+            "transition",
+            "weighting"
+        ]
+    );
+    for (k, ms) in phases {
+        let ms = ms.as_f64().unwrap();
+        assert!(ms.is_finite() && ms >= 0.0, "{k} = {ms}");
+    }
+    assert!(phases["transition"].as_f64().unwrap() > 0.0);
 }

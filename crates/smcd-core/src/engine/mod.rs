@@ -35,6 +35,7 @@ mod prefix;
 mod tables;
 
 use std::sync::Mutex;
+use std::time::Duration;
 
 pub use chunk::CHUNK;
 use chunk::{BaseParts, ROW_BLOCK};
@@ -269,9 +270,11 @@ impl Engine {
         x: &[f32],
         population: Population<'_>,
         threads: Threads<'_>,
-    ) -> Evaluation {
+        clock: &mut PhaseClock,
+    ) -> (Evaluation, Duration) {
         self.ensure_scratch(model);
         let h = self.prefix.compute(model, x, threads);
+        let prefix = clock.lap();
         let scale = model.mask_scale();
         self.active.clear();
         for (j, (f, &hj)) in self.fold.iter_mut().zip(h).enumerate() {
@@ -338,7 +341,7 @@ impl Engine {
             }
             _ => Evaluation::EachParticle,
         };
-        self.evaluation
+        (self.evaluation, prefix)
     }
 
     /// What correcting a family's base at one bit costs, in units of its evaluation (see
@@ -724,5 +727,36 @@ impl Engine {
         ws: &mut Workspace,
     ) -> Option<usize> {
         self.prefix.jacobian_start(model, x, &self.first, mask, ws)
+    }
+}
+
+/// The clock of a step's phases (`StepPhases`): the time since its last lap, or nothing
+/// when off.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct PhaseClock(Option<std::time::Instant>);
+
+impl PhaseClock {
+    /// A clock that runs when `on`.
+    pub(crate) fn new(on: bool) -> Self {
+        PhaseClock(on.then(std::time::Instant::now))
+    }
+
+    /// The time since the last lap (zero when off).
+    #[inline]
+    pub(crate) fn lap(&mut self) -> Duration {
+        match &mut self.0 {
+            Some(last) => {
+                let now = std::time::Instant::now();
+                let d = now - *last;
+                *last = now;
+                d
+            }
+            None => Duration::ZERO,
+        }
+    }
+
+    /// Whether the clock runs.
+    pub(crate) fn on(&self) -> bool {
+        self.0.is_some()
     }
 }

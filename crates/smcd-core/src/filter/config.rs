@@ -209,3 +209,29 @@ pub struct StepReport {
     /// Whether the particles were resampled.
     pub resampled: bool,
 }
+
+/// Where one [`SmcdFilter::step`](crate::SmcdFilter::step)'s time went, phase by phase
+/// (recorded only after
+/// [`SmcdFilter::set_phase_timing`](crate::SmcdFilter::set_phase_timing)`(true)`; see
+/// [`SmcdFilter::last_step_phases`](crate::SmcdFilter::last_step_phases)). The phases
+/// follow one another on the calling thread, the parallel ones with every thread of the
+/// step's team, so their sum is the step's time less its checks of the input and the
+/// team's start. On a shared machine whose speed drifts between runs, the phases of the
+/// same steps are what compares parts of a step.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct StepPhases {
+    /// The layers before the first masked activation, at the step's one input.
+    pub prefix: std::time::Duration,
+    /// The rest of the shared work: the scaled activations, the tables or columns of the
+    /// first masked layer's product, relating the families and their bases.
+    pub bases: std::time::Duration,
+    /// Copying the masks from their ancestors, the flips and their corrections, the
+    /// layers after the first masked one, and the new log-weights.
+    pub transition: std::time::Duration,
+    /// Normalising the weights (ESS, evidence).
+    pub weighting: std::time::Duration,
+    /// The MMSE mask and the mixture prediction.
+    pub estimates: std::time::Duration,
+    /// Drawing the ancestors and regrouping the families.
+    pub resampling: std::time::Duration,
+}

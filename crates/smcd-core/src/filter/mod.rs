@@ -17,9 +17,9 @@ mod weighting;
 use std::sync::Arc;
 
 pub use crate::engine::CHUNK;
-pub use config::{FilterConfig, MaskInit, PredictMode, SigmaObs, StepReport};
+pub use config::{FilterConfig, MaskInit, PredictMode, SigmaObs, StepPhases, StepReport};
 
-use crate::engine::{Engine, Evaluation, Families, Population};
+use crate::engine::{Engine, Evaluation, Families, PhaseClock, Population};
 use crate::error::{Error, Result, check_finite_f32, check_len, shape};
 use crate::mlp::{Mask, MaskedMlp, Workspace};
 use crate::plan::Precision;
@@ -59,6 +59,10 @@ pub struct SmcdFilter {
     /// The input and observation in the network's units, for a model with a
     /// standardisation.
     network_io: NetworkIo,
+    /// Whether steps record their [`StepPhases`].
+    phase_timing: bool,
+    /// The last step's phases, when recorded.
+    phases: Option<StepPhases>,
 }
 
 /// An input and an observation standardised as the model's network expects.
@@ -152,6 +156,8 @@ impl SmcdFilter {
                 x: vec![0.0; model.n_in()],
                 z: vec![0.0; n_out],
             },
+            phase_timing: false,
+            phases: None,
             model,
             config,
         };
@@ -353,6 +359,21 @@ impl SmcdFilter {
         run_team(|team| self.step_on(team, x, z))
     }
 
+    /// Record each step's [`StepPhases`] from now on (`true`) or stop (`false`, the
+    /// default: the step then reads no clock). Changes no result.
+    pub fn set_phase_timing(&mut self, on: bool) {
+        self.phase_timing = on;
+        if !on {
+            self.phases = None;
+        }
+    }
+
+    /// The phases of the last step taken while [`SmcdFilter::set_phase_timing`] was on
+    /// (`None` before one, or while it is off).
+    pub fn last_step_phases(&self) -> Option<StepPhases> {
+        self.phases
+    }
+
     /// Step through the rows of `xs` (`T × n_in`) and `zs` (`T × n_out`), passing each
     /// step's index and report to `on_step` as it is taken. The whole run is one team of
     /// threads (see [`SmcdFilter::step`]), so no thread sleeps between its steps.
@@ -454,11 +475,26 @@ impl SmcdFilter {
     /// [`SmcdFilter::step_on`] with `x` and `z` in the network's units.
     fn step_on_network(&mut self, team: &Team, x: &[f32], z: &[f32]) -> Result<StepReport> {
         let threads = Threads::Team(team);
-        let evaluation = self.prepare(x, self.config.flip_prob, threads);
+        let mut clock = PhaseClock::new(self.phase_timing);
+        let (evaluation, prefix) = self.prepare(x, self.config.flip_prob, threads, &mut clock);
+        let bases = clock.lap();
         self.transition_and_evaluate(team, evaluation, z);
+        let transition = clock.lap();
         let weighting = self.weight()?;
+        let weighted = clock.lap();
         self.estimate(threads, evaluation, &weighting);
+        let estimates = clock.lap();
         let resampled = self.resample();
+        if clock.on() {
+            self.phases = Some(StepPhases {
+                prefix,
+                bases,
+                transition,
+                weighting: weighted,
+                estimates,
+                resampling: clock.lap(),
+            });
+        }
         Ok(StepReport {
             ess: weighting.ess,
             log_evidence_increment: weighting.log_sum,
@@ -468,8 +504,15 @@ impl SmcdFilter {
     }
 
     /// The engine's shared work at `x` for the current particles, about to be moved by a
-    /// transition with flip probability `flip_prob` (0 for predictions).
-    fn prepare(&mut self, x: &[f32], flip_prob: f64, threads: Threads<'_>) -> Evaluation {
+    /// transition with flip probability `flip_prob` (0 for predictions), and the time its
+    /// prefix took by `clock`.
+    fn prepare(
+        &mut self,
+        x: &[f32],
+        flip_prob: f64,
+        threads: Threads<'_>,
+        clock: &mut PhaseClock,
+    ) -> (Evaluation, std::time::Duration) {
         let (masks, families) = (&self.particles.masks, &self.particles.families);
         let lineage = &self.particles.lineage;
         let family_mask = |s: usize| masks.particle(families.representatives[s] as usize);
@@ -486,7 +529,8 @@ impl SmcdFilter {
             }),
             flip_prob,
         };
-        self.engine.prepare(&self.model, x, population, threads)
+        self.engine
+            .prepare(&self.model, x, population, threads, clock)
     }
 
     /// Transition and evaluate each chunk of particles, one team item per chunk: its masks
@@ -682,7 +726,7 @@ impl SmcdFilter {
 
     /// Forward the current particles at `x` into the step's predictions, once per family.
     fn forward_particles(&mut self, x: &[f32]) {
-        self.prepare(x, 0.0, Threads::Pool);
+        self.prepare(x, 0.0, Threads::Pool, &mut PhaseClock::new(false));
         let (model, engine, particles) = (&*self.model, &self.engine, &self.particles);
         let n_out = model.n_out();
         let preds = chunks_mut(&mut self.step.predictions, CHUNK * n_out);

@@ -28,6 +28,7 @@ mod planners_find_analytic_optimum;
 mod resampling_is_unbiased;
 mod run_equals_steps;
 mod standardization;
+mod step_phases;
 mod step_predictions_match_naive;
 mod thread_count_determinism;
 mod training_reduces_loss;

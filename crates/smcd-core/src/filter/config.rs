@@ -216,7 +216,8 @@ pub struct StepReport {
 /// [`SmcdFilter::last_step_phases`](crate::SmcdFilter::last_step_phases)). The phases
 /// follow one another on the calling thread, the parallel ones with every thread of the
 /// step's team, so their sum is the step's time less its checks of the input and the
-/// team's start. On a shared machine whose speed drifts between runs, the phases of the
+/// team's start and end. A step that fails leaves the last phases as they were. On a
+/// shared machine whose speed drifts between runs, the phases of the
 /// same steps are what compares parts of a step.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct StepPhases {

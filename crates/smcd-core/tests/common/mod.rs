@@ -2,7 +2,7 @@
 #![allow(dead_code)]
 
 use smcd_core::rng::Rng;
-use smcd_core::{Activation, Layer, MaskSpec, MaskedMlp};
+use smcd_core::{Activation, FilterConfig, Layer, MaskSpec, MaskedMlp, SmcdFilter};
 
 /// A random network with the given widths (`[in, h1, ..., out]`).
 pub fn random_model(
@@ -90,4 +90,28 @@ pub fn rel_err(a: &[f32], b: &[f64]) -> f64 {
         .fold(0.0, f64::max);
     let den = b.iter().map(|y| y.abs()).fold(0.0, f64::max).max(1e-12);
     num / den
+}
+
+/// A filter on `model` with `n` particles, flip probability `q`, σ `sigma` and `seed`
+/// (the other settings the defaults).
+pub fn filter_on(model: MaskedMlp, n: usize, q: f64, sigma: f64, seed: u64) -> SmcdFilter {
+    let cfg = FilterConfig {
+        n_particles: n,
+        flip_prob: q,
+        sigma_obs: sigma.into(),
+        seed,
+        ..Default::default()
+    };
+    SmcdFilter::new(model, cfg).unwrap()
+}
+
+/// A filter's state as bits: every particle's mask words, the log-weights, the MMSE mask.
+pub fn filter_state(f: &SmcdFilter) -> (Vec<u64>, Vec<u64>, Vec<u32>) {
+    (
+        (0..f.n_particles())
+            .flat_map(|p| f.mask_words(p).to_vec())
+            .collect(),
+        f.log_weights().iter().map(|v| v.to_bits()).collect(),
+        f.mmse_mask().iter().map(|v| v.to_bits()).collect(),
+    )
 }

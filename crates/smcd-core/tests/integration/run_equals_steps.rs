@@ -4,31 +4,14 @@
 
 use crate::common;
 
-use common::{normals, random_model};
+use common::{filter_on, filter_state as state, normals, random_model};
 use smcd_core::{
     Activation, Error, FilterConfig, Layer, MaskInit, MaskSpec, MaskedMlp, SmcdFilter,
 };
 
 fn filter() -> SmcdFilter {
     let model = random_model(3, &[2, 48, 48, 2], MaskSpec::Last, 0.5, Activation::Relu);
-    let cfg = FilterConfig {
-        n_particles: 300,
-        flip_prob: 0.02,
-        sigma_obs: 0.3.into(),
-        seed: 7,
-        ..Default::default()
-    };
-    SmcdFilter::new(model, cfg).unwrap()
-}
-
-fn state(f: &SmcdFilter) -> (Vec<u64>, Vec<u64>, Vec<u32>) {
-    (
-        (0..f.n_particles())
-            .flat_map(|p| f.mask_words(p).to_vec())
-            .collect(),
-        f.log_weights().iter().map(|v| v.to_bits()).collect(),
-        f.mmse_mask().iter().map(|v| v.to_bits()).collect(),
-    )
+    filter_on(model, 300, 0.02, 0.3, 7)
 }
 
 #[test]

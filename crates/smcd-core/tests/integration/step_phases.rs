@@ -5,29 +5,12 @@ use std::time::{Duration, Instant};
 
 use crate::common;
 
-use common::{normals, random_model};
-use smcd_core::{Activation, FilterConfig, MaskSpec, SmcdFilter, StepPhases};
+use common::{filter_on, filter_state as state, normals, random_model};
+use smcd_core::{Activation, MaskSpec, SmcdFilter, StepPhases};
 
 fn filter(spec: MaskSpec) -> SmcdFilter {
     let model = random_model(4, &[2, 64, 64, 3], spec, 0.5, Activation::Relu);
-    let cfg = FilterConfig {
-        n_particles: 400,
-        flip_prob: 0.02,
-        sigma_obs: 0.3.into(),
-        seed: 9,
-        ..Default::default()
-    };
-    SmcdFilter::new(model, cfg).unwrap()
-}
-
-fn state(f: &SmcdFilter) -> (Vec<u64>, Vec<u64>, Vec<u32>) {
-    (
-        (0..f.n_particles())
-            .flat_map(|p| f.mask_words(p).to_vec())
-            .collect(),
-        f.log_weights().iter().map(|v| v.to_bits()).collect(),
-        f.mmse_mask().iter().map(|v| v.to_bits()).collect(),
-    )
+    filter_on(model, 400, 0.02, 0.3, 9)
 }
 
 fn total(p: &StepPhases) -> Duration {

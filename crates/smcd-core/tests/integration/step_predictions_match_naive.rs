@@ -6,8 +6,8 @@
 
 use crate::common;
 
-use common::{naive_forward, normals, random_model, rel_err};
-use smcd_core::{Activation, FilterConfig, MaskSpec, SmcdFilter};
+use common::{filter_on, naive_forward, normals, random_model, rel_err};
+use smcd_core::{Activation, MaskSpec};
 
 /// What a run met: the fewest families at a step, and whether some step evaluated fewer
 /// families' bases than there were families (the others corrected from a relative's).
@@ -24,14 +24,7 @@ fn check_at(widths: &[usize], spec: MaskSpec, q: f64, n: usize, seed: u64, sigma
     let model = random_model(seed, widths, spec.clone(), 0.5, Activation::Relu);
     let d = model.mask_dim();
     let n_out = model.n_out();
-    let cfg = FilterConfig {
-        n_particles: n,
-        flip_prob: q,
-        sigma_obs: sigma.into(),
-        seed,
-        ..Default::default()
-    };
-    let mut f = SmcdFilter::new(model.clone(), cfg).unwrap();
+    let mut f = filter_on(model.clone(), n, q, sigma, seed);
     let mut min_families = n;
     let mut related = false;
     for t in 0..12 {

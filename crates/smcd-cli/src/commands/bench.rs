@@ -228,35 +228,13 @@ struct Timings {
     step_plus_jacobian_ms: f64,
     gemm_ms: f64,
     /// Each phase's median over the back-to-back steps (`SmcdFilter::last_step_phases`),
-    /// in the order of [`PHASES`].
+    /// in the order of `StepPhases::NAMES`.
     phases_ms: [f64; 6],
     ess_median: f64,
     distinct_ancestors_median: f64,
     /// Bases a step evaluated in full: the related families' roots, every family, or
     /// every particle (see `SmcdFilter::evaluated_family_bases`).
     evaluated_bases_median: f64,
-}
-
-/// The phases of a step as `smcd bench` names them (the fields of [`StepPhases`]).
-const PHASES: [&str; 6] = [
-    "prefix",
-    "bases",
-    "transition",
-    "weighting",
-    "estimates",
-    "resampling",
-];
-
-fn phase_ms(p: &StepPhases) -> [f64; 6] {
-    [
-        p.prefix,
-        p.bases,
-        p.transition,
-        p.weighting,
-        p.estimates,
-        p.resampling,
-    ]
-    .map(|d| d.as_secs_f64() * 1e3)
 }
 
 fn measure(args: &BenchArgs, workload: Workload, threads: usize) -> Result<Timings> {
@@ -296,8 +274,8 @@ fn measure(args: &BenchArgs, workload: Workload, threads: usize) -> Result<Timin
         if i >= WARM_UP_STEPS {
             step_t.push(t0.elapsed().as_secs_f64() * 1e3);
             if let Some(p) = filter.last_step_phases() {
-                for (v, ms) in phases.iter_mut().zip(phase_ms(&p)) {
-                    v.push(ms);
+                for (v, d) in phases.iter_mut().zip(p.durations()) {
+                    v.push(d.as_secs_f64() * 1e3);
                 }
             }
             ess.push(report.ess);
@@ -519,7 +497,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         "steps": args.steps,
         "median_step_ms": t.step_ms,
         "median_step_after_jacobian_ms": t.step_after_jacobian_ms,
-        "median_phase_ms": PHASES.iter().zip(t.phases_ms).map(|(k, v)| (k.to_string(), json!(v))).collect::<serde_json::Map<_, _>>(),
+        "median_phase_ms": StepPhases::NAMES.iter().zip(t.phases_ms).map(|(k, v)| (k.to_string(), json!(v))).collect::<serde_json::Map<_, _>>(),
         "particle_steps_per_s": args.particles as f64 / (t.step_ms * 1e-3),
         "ess_median": t.ess_median,
         "distinct_ancestors_median": t.distinct_ancestors_median,
@@ -557,7 +535,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         "  median bases evaluated in full {:>5.0}   (the rest corrected from a relative's)",
         t.evaluated_bases_median
     );
-    let phases: Vec<String> = PHASES
+    let phases: Vec<String> = StepPhases::NAMES
         .iter()
         .zip(t.phases_ms)
         .map(|(k, v)| format!("{k} {v:.3}"))

@@ -236,3 +236,27 @@ pub struct StepPhases {
     /// Drawing the ancestors and regrouping the families.
     pub resampling: std::time::Duration,
 }
+
+impl StepPhases {
+    /// The phases' names, in the order of [`StepPhases::durations`].
+    pub const NAMES: [&'static str; 6] = [
+        "prefix",
+        "bases",
+        "transition",
+        "weighting",
+        "estimates",
+        "resampling",
+    ];
+
+    /// The phases in the order of the fields (and of [`StepPhases::NAMES`]).
+    pub fn durations(&self) -> [std::time::Duration; 6] {
+        [
+            self.prefix,
+            self.bases,
+            self.transition,
+            self.weighting,
+            self.estimates,
+            self.resampling,
+        ]
+    }
+}

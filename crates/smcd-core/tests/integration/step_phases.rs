@@ -14,7 +14,7 @@ fn filter(spec: MaskSpec) -> SmcdFilter {
 }
 
 fn total(p: &StepPhases) -> Duration {
-    p.prefix + p.bases + p.transition + p.weighting + p.estimates + p.resampling
+    p.durations().iter().sum()
 }
 
 #[test]

@@ -85,7 +85,9 @@ impl BlockSums {
     /// plain product must still add: nothing for their live units, and minus the would-be
     /// value and tangents `-(w_k · x + b_k, w_k)` for their dead ones (a block sum counts
     /// every unit), so a block costs at most half its columns. Returns whether there was
-    /// any run (`acc` is untouched otherwise).
+    /// any run (`acc` is untouched otherwise). Inlined, so that it runs under the
+    /// caller's vector instructions.
+    #[inline(always)]
     pub(super) fn take_live_runs(
         &self,
         x: &[f32],

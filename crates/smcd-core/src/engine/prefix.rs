@@ -112,6 +112,18 @@ impl Prefix {
     /// Layers `0 ..= end` at `x` (with tangents when carried); returns layer `end`'s
     /// activation (the value, without tangents). It depends only on `x`.
     pub(super) fn compute(&mut self, model: &MaskedMlp, x: &[f32], threads: Threads<'_>) -> &[f32] {
+        // Under the best vector instructions: the loops between the products (the block
+        // sums, the activations) are element by element, so they give the same values.
+        crate::kernels::with_simd(
+            #[inline(always)]
+            || self.compute_layers(model, x, threads),
+        );
+        &self.input[..model.layers[self.end].n_out]
+    }
+
+    /// [`Prefix::compute`]'s work.
+    #[inline(always)]
+    fn compute_layers(&mut self, model: &MaskedMlp, x: &[f32], threads: Threads<'_>) {
         let (n_in, cols) = (model.n_in(), self.cols);
         let a = &mut self.input[..n_in * cols];
         a.fill(0.0);
@@ -206,7 +218,6 @@ impl Prefix {
         }
         self.at.clear();
         self.at.extend_from_slice(x);
-        &self.input[..model.layers[self.end].n_out]
     }
 
     /// Layer `l`'s weight in f32 panels for `l` in `1 ..= end`, in the model's column

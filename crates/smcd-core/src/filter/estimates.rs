@@ -94,12 +94,19 @@ pub(super) fn weighted_prediction(
         return;
     }
     let _ = threads;
-    for o in 0..n_out {
-        let mut s = 0.0f64;
+    // Each output's sum in particle order, up to eight outputs side by side (one pass,
+    // and their adds do not wait on each other).
+    for (group, out) in out[..n_out].chunks_mut(8).enumerate() {
+        let first = 8 * group;
+        let mut sums = [0.0f64; 8];
         for (row, &w) in preds.chunks_exact(n_out).zip(weights) {
-            s += w * f64::from(row[o]);
+            for (s, &y) in sums.iter_mut().zip(&row[first..first + out.len()]) {
+                *s += w * f64::from(y);
+            }
         }
-        out[o] = s as f32;
+        for (o, &s) in out.iter_mut().zip(&sums) {
+            *o = s as f32;
+        }
     }
 }
 

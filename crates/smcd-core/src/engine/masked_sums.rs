@@ -63,7 +63,9 @@ impl MaskedSums {
         })
     }
 
-    /// Fold the output layer `out` with `fold` (`fold_j = h_j / (1 - p)`).
+    /// Fold the output layer `out` with `fold` (`fold_j = h_j / (1 - p)`). Inlined, so
+    /// that it runs under the caller's vector instructions.
+    #[inline(always)]
     pub(super) fn prepare(&mut self, out: &Layer, fold: &[f32]) {
         let width = fold.len();
         for (o, row) in self.rows.chunks_exact_mut(self.padded).enumerate() {
@@ -84,13 +86,40 @@ impl MaskedSums {
         dst: &mut [f32],
     ) {
         let (n, words) = (self.outputs, self.padded / 64);
-        for (k, y) in dst[..n * count].chunks_exact_mut(n).enumerate() {
-            let m = &masks(k)[self.first_word..self.first_word + words];
+        let (r, p) = (&self.rows, self.padded);
+        let set = |k: usize| &masks(k)[self.first_word..self.first_word + words];
+        let finish = |y: &mut [f32], sums: &[f32; MAX_OUTPUTS]| {
+            for ((v, &s), &b) in y.iter_mut().zip(sums).zip(&out.bias) {
+                *v = b + s;
+            }
+        };
+        // Two sets at a time where their accumulators fit the registers: each row load
+        // then serves both (the loads bound one set at a time), the same sums.
+        let paired = if self.kernel == Kernel::Avx512 && n <= 2 {
+            count / 2 * 2
+        } else {
+            0
+        };
+        for (i, y) in dst[..n * paired].chunks_exact_mut(2 * n).enumerate() {
+            let (a, b) = (set(2 * i), set(2 * i + 1));
+            let (mut sa, mut sb) = ([0.0f32; MAX_OUTPUTS], [0.0f32; MAX_OUTPUTS]);
+            // SAFETY: AVX-512F was found on this CPU in `new`; every row holds
+            // `64 · a.len()` values, and both sets have as many words.
+            unsafe {
+                match n {
+                    1 => sums_of_pair::<1>(r, p, a, b, &mut sa, &mut sb),
+                    _ => sums_of_pair::<2>(r, p, a, b, &mut sa, &mut sb),
+                }
+            }
+            let (ya, yb) = y.split_at_mut(n);
+            finish(ya, &sa);
+            finish(yb, &sb);
+        }
+        for (k, y) in (paired..).zip(dst[n * paired..n * count].chunks_exact_mut(n)) {
+            let m = set(k);
             // SAFETY: the kernel's instructions were found on this CPU in `new`; every
             // row holds `64 · m.len()` values.
             let mut sums = [0.0f32; MAX_OUTPUTS];
-            let r = &self.rows;
-            let p = self.padded;
             unsafe {
                 match (self.kernel, n) {
                     (Kernel::Avx512, 1) => sums_of::<1>(r, p, m, &mut sums),
@@ -103,9 +132,7 @@ impl MaskedSums {
                     (Kernel::Avx2, _) => sums_of_avx2::<4, 2>(r, p, m, &mut sums),
                 }
             }
-            for ((v, &s), &b) in y.iter_mut().zip(&sums).zip(&out.bias) {
-                *v = b + s;
-            }
+            finish(y, &sums);
         }
     }
 }
@@ -139,6 +166,45 @@ unsafe fn sums_of<const N: usize>(
     for (s, a) in sums.iter_mut().zip(&acc) {
         let v = _mm512_add_ps(_mm512_add_ps(a[0], a[1]), _mm512_add_ps(a[2], a[3]));
         *s = _mm512_reduce_add_ps(v);
+    }
+}
+
+/// [`sums_of`] of two sets `a` and `b` (as many words) at once, each row's values loaded
+/// once for both; each set's sums are [`sums_of`]'s, bit for bit.
+///
+/// # Safety
+/// The CPU must have AVX-512F.
+#[target_feature(enable = "avx512f")]
+unsafe fn sums_of_pair<const N: usize>(
+    rows: &[f32],
+    stride: usize,
+    a: &[u64],
+    b: &[u64],
+    sa: &mut [f32; MAX_OUTPUTS],
+    sb: &mut [f32; MAX_OUTPUTS],
+) {
+    assert!(rows.len() >= N * stride && stride >= 64 * a.len() && a.len() == b.len());
+    let mut acc_a = [[_mm512_setzero_ps(); 4]; N];
+    let mut acc_b = [[_mm512_setzero_ps(); 4]; N];
+    for (wi, (&wa, &wb)) in a.iter().zip(b).enumerate() {
+        for o in 0..N {
+            // SAFETY: 64 values from `o · stride + 64 wi`, within the row (asserted).
+            unsafe {
+                let p = rows.as_ptr().add(o * stride + wi * 64);
+                for q in 0..4 {
+                    let x = _mm512_loadu_ps(p.add(16 * q));
+                    let (la, lb) = ((wa >> (16 * q)) as u16, (wb >> (16 * q)) as u16);
+                    acc_a[o][q] = _mm512_mask_add_ps(acc_a[o][q], la, acc_a[o][q], x);
+                    acc_b[o][q] = _mm512_mask_add_ps(acc_b[o][q], lb, acc_b[o][q], x);
+                }
+            }
+        }
+    }
+    for (sums, acc) in [(sa, &acc_a), (sb, &acc_b)] {
+        for (s, a) in sums.iter_mut().zip(acc) {
+            let v = _mm512_add_ps(_mm512_add_ps(a[0], a[1]), _mm512_add_ps(a[2], a[3]));
+            *s = _mm512_reduce_add_ps(v);
+        }
     }
 }
 
@@ -249,6 +315,52 @@ mod tests {
                         assert!(
                             (got - naive).abs() <= 1e-5 * (1.0 + naive.abs()),
                             "{kernel:?}: width {width} output {o} set {k}: {got} vs {naive}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    /// Sets summed in pairs (one or two outputs on AVX-512) give each set's sums of one
+    /// set at a time, bit for bit, for even and odd counts.
+    #[test]
+    fn pairs_sum_as_single_sets() {
+        if !is_x86_feature_detected!("avx512f") {
+            return;
+        }
+        let mut rng = Rng::stream(4, crate::rng::Domain::Init, 0, 0);
+        for outputs in [1, 2] {
+            let first = MaskEntry {
+                layer: 0,
+                width: 300,
+                offset: 0,
+            };
+            let weight: Vec<f32> = (0..outputs * 300).map(|_| rng.normal() as f32).collect();
+            let out = Layer::new(weight, vec![0.5; outputs], outputs, 300).unwrap();
+            let fold: Vec<f32> = (0..300).map(|_| rng.uniform() as f32).collect();
+            let mut s = MaskedSums::new(&first, outputs).unwrap();
+            s.prepare(&out, &fold);
+            for count in [1, 2, 7, 8] {
+                let sets: Vec<Vec<u64>> = (0..count)
+                    .map(|_| (0..5).map(|_| rng.next_u64()).collect())
+                    .collect();
+                let mut dst = vec![0.0f32; outputs * count];
+                s.eval(&out, |k| &sets[k], count, &mut dst);
+                for (k, set) in sets.iter().enumerate() {
+                    let mut sums = [0.0f32; MAX_OUTPUTS];
+                    // SAFETY: checked above; the rows hold 320 values per output.
+                    unsafe {
+                        match outputs {
+                            1 => sums_of::<1>(&s.rows, s.padded, set, &mut sums),
+                            _ => sums_of::<2>(&s.rows, s.padded, set, &mut sums),
+                        }
+                    }
+                    for o in 0..outputs {
+                        assert_eq!(
+                            dst[k * outputs + o].to_bits(),
+                            (0.5 + sums[o]).to_bits(),
+                            "{outputs} outputs, {count} sets, set {k}"
                         );
                     }
                 }

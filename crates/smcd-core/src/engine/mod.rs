@@ -276,19 +276,21 @@ impl Engine {
         let h = self.prefix.compute(model, x, threads);
         let prefix = clock.lap();
         let scale = model.mask_scale();
-        self.active.clear();
-        for (j, (f, &hj)) in self.fold.iter_mut().zip(h).enumerate() {
-            *f = hj * scale;
-            if *f != 0.0 {
-                self.active.push(j as u32);
-            }
-        }
+        let (fold, active) = (&mut self.fold, &mut self.active);
+        crate::kernels::with_simd(
+            #[inline(always)]
+            || fold_and_active(h, scale, fold, active),
+        );
         let sets = population
             .families
             .map_or(population.particles, |f| f.count);
         #[cfg(target_arch = "x86_64")]
         let fixed = if let Some(m) = &mut self.masked_sums {
-            m.prepare(&model.layers[self.first.layer + 1], &self.fold);
+            let (out, fold) = (&model.layers[self.first.layer + 1], &self.fold);
+            crate::kernels::with_simd(
+                #[inline(always)]
+                || m.prepare(out, fold),
+            );
             Some(BasePath::MaskedSums)
         } else if let Some(b) = &mut self.bf16_base {
             b.prepare(&self.fold);
@@ -759,4 +761,22 @@ impl PhaseClock {
     pub(crate) fn on(&self) -> bool {
         self.0.is_some()
     }
+}
+
+/// `fold = h · scale`, and the units where it is nonzero into `active`, in increasing
+/// order. Without a branch per unit (a ReLU's zeros fall as a coin does, and the branch
+/// mispredicted about every other unit): each unit is written at the end of `active`,
+/// which grows past it only when it is nonzero. `active`'s capacity holds every unit, so
+/// nothing is allocated after the first call.
+#[inline(always)]
+fn fold_and_active(h: &[f32], scale: f32, fold: &mut [f32], active: &mut Vec<u32>) {
+    active.clear();
+    active.resize(h.len(), 0);
+    let mut n = 0;
+    for (j, (f, &hj)) in fold.iter_mut().zip(h).enumerate() {
+        *f = hj * scale;
+        active[n] = j as u32;
+        n += usize::from(*f != 0.0);
+    }
+    active.truncate(n);
 }

@@ -265,14 +265,27 @@ pub(super) fn family_mask_mean(
     let (family_lo, rest) = acc.split_at(bits);
     let (family_hi, rest) = rest.split_at(bits);
     let (first_half, second_half) = rest.split_at(bits);
-    for (j, o) in out[..d].iter_mut().enumerate() {
-        let family = if j < 64 * split {
-            family_lo[j]
-        } else {
-            family_hi[j]
-        };
-        *o = ((family + first_half[j] + second_half[j]) as f32).clamp(0.0, 1.0);
-    }
+    // The families' sums are in their item's words: below `64 · split` from item 0.
+    let cut = (64 * split).min(d);
+    let total = |family: &[f64], range: std::ops::Range<usize>, out: &mut [f32]| {
+        for (((o, &f), &a), &b) in out
+            .iter_mut()
+            .zip(&family[range.clone()])
+            .zip(&first_half[range.clone()])
+            .zip(&second_half[range])
+        {
+            *o = ((f + a + b) as f32).clamp(0.0, 1.0);
+        }
+    };
+    let (lo, hi) = out[..d].split_at_mut(cut);
+    // Element by element, under the best vector instructions: the same values.
+    crate::kernels::with_simd(
+        #[inline(always)]
+        || {
+            total(family_lo, 0..cut, lo);
+            total(family_hi, cut..d, hi);
+        },
+    );
 }
 #[cfg(test)]
 mod tests {

@@ -130,6 +130,8 @@ fn count_offspring(weights: &[f64], u: f64, ancestors: &mut [usize]) {
             *e = points_below(c, u, m);
         }
         for (j, &end) in (b * BLOCK..).zip(&ends[..block.len()]) {
+            // The counts never decrease, but for weights that are not numbers.
+            let end = end.max(start);
             if end - start <= RUN && start + RUN <= m {
                 ancestors[start..start + RUN].fill(j);
             } else {
@@ -307,6 +309,18 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// Weights that are not numbers (outside the contract) give ancestors in range, not a
+    /// panic.
+    #[test]
+    fn systematic_stays_in_range_for_weights_that_are_not_numbers() {
+        let mut w = vec![0.001; 1000];
+        w[500] = f64::NAN;
+        let mut a = vec![usize::MAX; 1000];
+        resample(Resampling::Systematic, &w, &mut Rng::from_seed(2), &mut a);
+        assert!(a.iter().all(|&i| i < 1000));
+        assert!(a.windows(2).all(|p| p[0] <= p[1]));
     }
 
     #[test]

@@ -207,6 +207,50 @@ impl<const K: usize> pulp::WithSimd for RowsDot<'_, K> {
     }
 }
 
+/// Rows shorter than this take [`rows_dot`]'s scalar loop, one row at a time, wherever
+/// it runs in vector registers of at least 8 f32 lanes ([`short_rows_in_lanes`]);
+/// [`columns_dot`] computes the same values across rows.
+pub(crate) const SHORT_ROWS: usize = 8;
+
+/// Whether [`rows_dot`] dispatches to registers of at least [`SHORT_ROWS`] f32 lanes here
+/// (AVX2 or AVX-512), so that its rows shorter than that take the scalar loop whose values
+/// [`columns_dot`] reproduces.
+pub(crate) fn short_rows_in_lanes() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    return pulp::x86::V3::try_new().is_some();
+    #[cfg(not(target_arch = "x86_64"))]
+    false
+}
+
+/// [`rows_dot`] for rows shorter than [`SHORT_ROWS`], from the weight transposed (`wt`:
+/// `cols × rows`, column `i` of the weight at `i · rows`), the rows side by side in vector
+/// lanes: each output is `0 + fma(w_{c-1}, x_{c-1}, … fma(w_0, x_0, 0))`, the products in
+/// `rows_dot`'s order, so the values are its own bit for bit. Inlined, so that it runs
+/// under the caller's vector instructions (the loops over rows vectorise).
+#[inline(always)]
+pub(crate) fn columns_dot(
+    wt: &[f32],
+    rows: usize,
+    cols: usize,
+    x: &[f32],
+    k: usize,
+    out: &mut [f32],
+) {
+    assert!(wt.len() >= rows * cols && x.len() >= k * cols && out.len() >= k * rows);
+    for c in 0..k {
+        let out = &mut out[c * rows..(c + 1) * rows];
+        out.fill(0.0);
+        for (i, &xi) in x[c * cols..(c + 1) * cols].iter().enumerate() {
+            for (o, &w) in out.iter_mut().zip(&wt[i * rows..(i + 1) * rows]) {
+                *o = w.mul_add(xi, *o);
+            }
+        }
+        for o in out.iter_mut() {
+            *o += 0.0;
+        }
+    }
+}
+
 /// [`rows_dot`] split over rayon's threads by blocks of rows when the matrix is large
 /// (each row's sums are the same whatever the split). `scratch` is reused.
 pub(crate) fn rows_dot_par(
@@ -999,6 +1043,46 @@ mod tests {
                         ((words[i / 64] >> (i % 64)) & 1) as f32,
                         "offset {offset} width {width} j {j}"
                     );
+                }
+            }
+        }
+    }
+
+    /// [`columns_dot`] from the transposed weight against [`rows_dot`]'s scalar loop: the
+    /// same bits for every short row length, 1 to 4 vectors, unit counts around the
+    /// register widths, weights and inputs over many magnitudes and of both signs (and
+    /// products that cancel to zero).
+    #[test]
+    fn columns_dot_is_rows_dot_bit_for_bit() {
+        if !short_rows_in_lanes() {
+            return;
+        }
+        let mut rng = crate::rng::Rng::from_seed(21);
+        let value = |rng: &mut crate::rng::Rng| {
+            let v =
+                (rng.normal() * 4.0).exp2() as f32 * if rng.uniform() < 0.5 { -1.0 } else { 1.0 };
+            if rng.uniform() < 0.05 { 0.0 } else { v }
+        };
+        for cols in 1..SHORT_ROWS {
+            for rows in [1, 7, 15, 16, 17, 33, 1000] {
+                let w: Vec<f32> = (0..rows * cols).map(|_| value(&mut rng)).collect();
+                let wt: Vec<f32> = (0..cols * rows)
+                    .map(|t| w[(t % rows) * cols + t / rows])
+                    .collect();
+                for k in 1..=4 {
+                    let mut x: Vec<f32> = (0..k * cols).map(|_| value(&mut rng)).collect();
+                    if cols >= 2 && w[1] != 0.0 {
+                        // Row 0's two products cancel for vector 0.
+                        x[1] = -x[0] * w[0] / w[1];
+                    }
+                    let (mut want, mut got) = (vec![f32::NAN; k * rows], vec![f32::NAN; k * rows]);
+                    rows_dot(&w, rows, cols, &x, k, &mut want);
+                    with_simd(
+                        #[inline(always)]
+                        || columns_dot(&wt, rows, cols, &x, k, &mut got),
+                    );
+                    let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+                    assert_eq!(bits(&got), bits(&want), "{rows} x {cols}, {k} vectors");
                 }
             }
         }

@@ -2,7 +2,10 @@
 //! once per input, with the input tangents when the network has at most three inputs (a
 //! Jacobian at the same input then starts from them).
 
-use crate::kernels::{PanelScratch, PanelWeight, pack_panels, panel_dot_par, rows_dot_par};
+use crate::kernels::{
+    PanelScratch, PanelWeight, SHORT_ROWS, columns_dot, pack_panels, panel_dot_par, rows_dot_par,
+    short_rows_in_lanes,
+};
 use crate::mlp::{Activation, MaskEntry, MaskedMlp, Workspace};
 use crate::team::Threads;
 
@@ -27,6 +30,12 @@ pub(super) struct Prefix {
     /// The runs' share of layer 1 with block sums, `[value | ∂/∂x_0 | ∂/∂x_1]`.
     block_sum_acc: Vec<f64>,
     panel_scratch: PanelScratch,
+    /// Layer 0's weight transposed (`n_in × n_out`, in the block sums' unit order when
+    /// there are block sums) when its rows are shorter than [`SHORT_ROWS`] and
+    /// [`short_rows_in_lanes`]: its product is then [`columns_dot`]'s, in vector lanes
+    /// across units, the same values as one unit at a time in a scalar loop of a few
+    /// products (2 inputs: 7 µs of a 150 µs step). Else empty.
+    layer0_t: Vec<f32>,
     /// A layer's input and output, `[value | tangents]` column-major (ping-pong); after
     /// [`Prefix::compute`], `input` holds layer `end`'s activation.
     input: Vec<f32>,
@@ -85,9 +94,23 @@ impl Prefix {
             })
             .collect();
         let mw = model.max_width();
+        let layer0 = &model.layers[0];
+        let layer0_t = if layer0.n_in < SHORT_ROWS && short_rows_in_lanes() {
+            let w = match &block_sums {
+                Some(bs) => &bs.layer0_weight[..],
+                None => &layer0.weight[..],
+            };
+            let (rows, cols) = (layer0.n_out, layer0.n_in);
+            (0..cols * rows)
+                .map(|t| w[(t % rows) * cols + t / rows])
+                .collect()
+        } else {
+            Vec::new()
+        };
         Prefix {
             end,
             panels,
+            layer0_t,
             #[cfg(target_arch = "x86_64")]
             bf16_panels,
             block_sum_acc: if block_sums.is_some() {
@@ -144,7 +167,9 @@ impl Prefix {
                 (0, Some(bs)) => (&bs.layer0_weight[..], &bs.layer0_bias[..]),
                 _ => (&layer.weight[..], &layer.bias[..]),
             };
-            if l == 0 {
+            if l == 0 && !self.layer0_t.is_empty() {
+                columns_dot(&self.layer0_t, layer.n_out, layer.n_in, src, cols, dst);
+            } else if l == 0 {
                 rows_dot_par(
                     weight,
                     layer.n_out,

@@ -479,6 +479,31 @@ pub(crate) fn for_each_chunk_mut<C: Chunked>(
     });
 }
 
+/// [`for_each_chunk_mut`] with one more item, `also`, after the chunks': work that needs
+/// none of them (and none of it them) runs in the same parallel part, on whichever thread
+/// claims it, instead of alone on the calling thread before or after the part.
+pub(crate) fn for_each_chunk_mut_also<C: Chunked>(
+    threads: Threads<'_>,
+    chunks: C,
+    work: impl Fn(usize, C::Chunk) + Sync,
+    also: impl FnOnce() + Send,
+) {
+    let n = chunks.count();
+    let also = Mutex::new(Some(also));
+    run_items(threads, n + 1, &|i| {
+        if i == n {
+            // Item `n` runs once, so the closure is there to take.
+            let f = also.lock().unwrap_or_else(|e| e.into_inner()).take();
+            if let Some(f) = f {
+                f();
+            }
+            return;
+        }
+        // SAFETY: as in `for_each_chunk_mut`: each `i < n` runs exactly once.
+        work(i, unsafe { chunks.chunk(i) })
+    });
+}
+
 #[cfg(all(test, feature = "parallel"))]
 mod tests {
     use super::*;
@@ -504,6 +529,42 @@ mod tests {
                         let seen = c.swap(0, Ordering::Relaxed);
                         assert_eq!(seen, usize::from(i < n), "part {part}, item {i}");
                     }
+                }
+            });
+        });
+    }
+
+    /// The extra item of [`for_each_chunk_mut_also`] runs once, beside every chunk once,
+    /// in order, over rayon's pool and on a team of 8 workers over fewer cores.
+    #[test]
+    fn the_extra_item_runs_once_beside_the_chunks() {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(8)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            let check = |threads: Threads<'_>, part: usize| {
+                let len = 1 + part % 50;
+                let mut v = vec![0u32; len * 3];
+                let mut extra = 0u32;
+                for_each_chunk_mut_also(
+                    threads,
+                    chunks_mut(&mut v, 3),
+                    |i, c| c.iter_mut().for_each(|x| *x += i as u32 + 1),
+                    || extra += 1,
+                );
+                assert_eq!(extra, 1, "part {part}");
+                for (j, &x) in v.iter().enumerate() {
+                    assert_eq!(x, (j / 3) as u32 + 1, "part {part}, element {j}");
+                }
+            };
+            for part in 0..200 {
+                check(Threads::Seq, part);
+                check(Threads::Pool, part);
+            }
+            with_team(|team| {
+                for part in 0..5000 {
+                    check(Threads::Team(team), part);
                 }
             });
         });

@@ -231,9 +231,11 @@ pub struct StepPhases {
     pub transition: std::time::Duration,
     /// Normalising the weights (ESS, evidence).
     pub weighting: std::time::Duration,
-    /// The MMSE mask and the mixture prediction.
+    /// The MMSE mask and the mixture prediction, and the draw of the ancestors when the
+    /// step resamples (one more item of the MMSE mask's parallel part).
     pub estimates: std::time::Duration,
-    /// Drawing the ancestors and regrouping the families.
+    /// Moving to the resampled particles: keeping the step's weights and predictions,
+    /// regrouping the families.
     pub resampling: std::time::Duration,
 }
 

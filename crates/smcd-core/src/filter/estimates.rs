@@ -3,7 +3,7 @@
 
 use crate::engine::CHUNK;
 use crate::kernels::accumulate_masks;
-use crate::team::{Threads, chunks_mut, for_each_chunk_mut};
+use crate::team::{Threads, chunks_mut, for_each_chunk_mut, for_each_chunk_mut_also};
 
 use super::particles::{Families, MaskSet};
 use super::transition::{FlipLog, entry_parts};
@@ -50,9 +50,11 @@ impl Estimates {
     }
 }
 
-/// Outputs per item of [`weighted_prediction`] on AVX-512: eight registers of f64 sums.
+/// Outputs per item of [`weighted_prediction`] on AVX-512: three registers of f64 sums,
+/// so that the quadruped's 41 outputs are two items (one of 41 took 5.6 µs of a 280 µs
+/// step with the other thread idle).
 #[cfg(target_arch = "x86_64")]
-const MIXTURE_ITEM: usize = 64;
+const MIXTURE_ITEM: usize = 24;
 
 /// `out[o] = Σ_n w_n preds[n][o]`, summed over particles in order. On AVX-512 (for eight
 /// outputs or more), up to [`MIXTURE_ITEM`] outputs' sums run side by side, particle by
@@ -69,7 +71,7 @@ pub(super) fn weighted_prediction(
     out: &mut [f32],
 ) {
     #[cfg(target_arch = "x86_64")]
-    if n_out >= 8 && is_x86_feature_detected!("avx512f") {
+    if mixture_in_items(n_out) {
         let threads = threads.pool_only_if(weights.len() * n_out >= 1 << 17);
         for_each_chunk_mut(
             threads,
@@ -108,6 +110,16 @@ pub(super) fn weighted_prediction(
             *o = s as f32;
         }
     }
+}
+
+/// Whether [`weighted_prediction`] of `n_out` outputs runs in items of outputs that can
+/// run in parallel (else it is one sequential loop, cheap enough to be another part's
+/// extra item).
+pub(super) fn mixture_in_items(n_out: usize) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    return n_out >= 8 && is_x86_feature_detected!("avx512f");
+    #[cfg(not(target_arch = "x86_64"))]
+    false
 }
 
 /// One item of [`weighted_prediction`]: outputs `o0 .. o0 + out.len()` (at most `8 V`, more
@@ -164,28 +176,36 @@ fn for_each_mean_block(
     d: usize,
     work_words: usize,
     block: impl Fn(usize, &mut [f64]) + Sync,
+    also: impl FnOnce() + Send,
 ) {
     let bits = 64 * MEAN_BLOCK_WORDS;
     let threads = threads.pool_only_if(work_words >= 8192);
-    for_each_chunk_mut(threads, chunks_mut(&mut out[..d], bits), |b, out| {
-        let mut acc = [0.0f64; 64 * MEAN_BLOCK_WORDS];
-        let acc = &mut acc[..out.len().div_ceil(64) * 64];
-        block(b * MEAN_BLOCK_WORDS, acc);
-        // A mean of bits under weights that sum to 1, kept in [0, 1] against the sums'
-        // rounding (on AVX-512 the weights are summed in f32 blocks).
-        for (o, &a) in out.iter_mut().zip(acc.iter()) {
-            *o = (a as f32).clamp(0.0, 1.0);
-        }
-    });
+    for_each_chunk_mut_also(
+        threads,
+        chunks_mut(&mut out[..d], bits),
+        |b, out| {
+            let mut acc = [0.0f64; 64 * MEAN_BLOCK_WORDS];
+            let acc = &mut acc[..out.len().div_ceil(64) * 64];
+            block(b * MEAN_BLOCK_WORDS, acc);
+            // A mean of bits under weights that sum to 1, kept in [0, 1] against the sums'
+            // rounding (on AVX-512 the weights are summed in f32 blocks).
+            for (o, &a) in out.iter_mut().zip(acc.iter()) {
+                *o = (a as f32).clamp(0.0, 1.0);
+            }
+        },
+        also,
+    );
 }
 
-/// `out[j] = Σ_n w_n m_n[j]`, summed over particles in order for every `j`.
+/// `out[j] = Σ_n w_n m_n[j]`, summed over particles in order for every `j`; `also` runs as
+/// one more item of the same parallel part.
 pub(super) fn weighted_mask_mean(
     threads: Threads<'_>,
     masks: &MaskSet,
     weights: &[f64],
     d: usize,
     out: &mut [f32],
+    also: impl FnOnce() + Send,
 ) {
     let wp = masks.words_per();
     let block = |first: usize, acc: &mut [f64]| {
@@ -193,7 +213,7 @@ pub(super) fn weighted_mask_mean(
             (masks.particle(n), weights[n])
         });
     };
-    for_each_mean_block(threads, out, d, weights.len() * wp, block);
+    for_each_mean_block(threads, out, d, weights.len() * wp, block, also);
 }
 
 /// The same mean when particles share ancestors: each family's summed weight times the
@@ -202,7 +222,7 @@ pub(super) fn weighted_mask_mean(
 /// each into its own accumulator of `acc` (`4 × 64 · words`): the families over the first
 /// and over the second half of the mask words, and the flips of the first and second half
 /// of the chunks; per unit, its families' sum and the two flip sums are then added in that
-/// order (so the split changes no result).
+/// order (so the split changes no result). `also` runs as a fifth item.
 #[allow(clippy::too_many_arguments)]
 pub(super) fn family_mask_mean(
     threads: Threads<'_>,
@@ -214,6 +234,7 @@ pub(super) fn family_mask_mean(
     d: usize,
     acc: &mut [f64],
     out: &mut [f32],
+    also: impl FnOnce() + Send,
 ) {
     let wp = before.words_per();
     let bits = wp * 64;
@@ -222,7 +243,7 @@ pub(super) fn family_mask_mean(
     // The families' words split at `split`: items 0 and 1.
     let split = wp.div_ceil(2);
     let parts = chunks_mut(&mut acc[..4 * bits], bits);
-    for_each_chunk_mut(threads, parts, |item, acc| {
+    let items = |item: usize, acc: &mut [f64]| {
         acc.fill(0.0);
         if item < 2 {
             let words = if item == 0 { 0..split } else { split..wp };
@@ -261,7 +282,8 @@ pub(super) fn family_mask_mean(
                 }
             }
         }
-    });
+    };
+    for_each_chunk_mut_also(threads, parts, items, also);
     let (family_lo, rest) = acc.split_at(bits);
     let (family_hi, rest) = rest.split_at(bits);
     let (first_half, second_half) = rest.split_at(bits);

@@ -26,7 +26,9 @@ use crate::plan::Precision;
 use crate::rng::{Domain, Rng};
 use crate::team::{Team, Threads, chunks_mut, for_each_chunk_mut, run_team};
 use config::check_flip_prob;
-use estimates::{Estimates, family_mask_mean, weighted_mask_mean, weighted_prediction};
+use estimates::{
+    Estimates, family_mask_mean, mixture_in_items, weighted_mask_mean, weighted_prediction,
+};
 use particles::{CurrentChunk, MaskSet, Particles, bit};
 use transition::{ChunkFlips, ChunkLog, FlipLog, FlipProb, StepChunk};
 use weighting::{Largest, ObsNoise, Weighting};
@@ -178,6 +180,7 @@ impl SmcdFilter {
             &p.weights,
             d,
             &mut self.estimates.mmse,
+            || {},
         );
     }
 
@@ -482,9 +485,10 @@ impl SmcdFilter {
         let transition = clock.lap();
         let weighting = self.weight()?;
         let weighted = clock.lap();
-        self.estimate(threads, evaluation, &weighting);
+        let resampled = weighting.ess < self.config.ess_threshold * self.config.n_particles as f64;
+        self.estimate(threads, evaluation, &weighting, resampled);
         let estimates = clock.lap();
-        let resampled = self.resample();
+        self.advance(resampled);
         if clock.on() {
             self.phases = Some(StepPhases {
                 prefix,
@@ -597,55 +601,75 @@ impl SmcdFilter {
 
     /// The estimates at the step's weighting: ESS and evidence, the MMSE mask (from the
     /// families and the flip log when the flips corrected families, else from every
-    /// mask) and the mixture prediction.
-    fn estimate(&mut self, threads: Threads<'_>, evaluation: Evaluation, weighting: &Weighting) {
+    /// mask) and the mixture prediction; and, when `resample` (the ESS is below `τN`),
+    /// the ancestors (only they are drawn, see [`MaskSet`]). The draw, and a mixture of
+    /// few outputs, run as one more item of the MMSE mask's parallel part: they read
+    /// only the weights and predictions, and alone on the calling thread they left the
+    /// others idle (about 8 µs of a 150 µs step).
+    fn estimate(
+        &mut self,
+        threads: Threads<'_>,
+        evaluation: Evaluation,
+        weighting: &Weighting,
+        resample: bool,
+    ) {
         let (p, est, buf) = (&mut self.particles, &mut self.estimates, &mut self.step);
         let (d, n_out) = (self.model.mask_dim(), self.model.n_out());
+        let (method, seed) = (self.config.resampling, self.config.seed);
         est.ess = weighting.ess;
         est.log_evidence += weighting.log_sum;
+        if evaluation == Evaluation::FamilyCorrections {
+            p.families.sum_weights(&p.weights);
+        }
+        let p = &*p;
+        let StepBuffers {
+            weighted,
+            predictions,
+            ancestors,
+            flips,
+            mean_acc,
+            ..
+        } = buf;
+        let (mixture, predictions) = (&mut est.mixture, &predictions[..]);
+        let in_items = mixture_in_items(n_out);
+        let mut also_mixture = (!in_items).then_some(&mut *mixture);
+        let also = || {
+            if resample {
+                let mut rng = Rng::stream(seed, Domain::Resample, p.steps, 0);
+                crate::resample::resample(method, &p.weights, &mut rng, ancestors);
+            }
+            if let Some(out) = also_mixture.take() {
+                weighted_prediction(Threads::Seq, predictions, &p.weights, n_out, out);
+            }
+        };
         match evaluation {
             Evaluation::FamilyCorrections => {
-                p.families.sum_weights(&p.weights);
                 family_mask_mean(
                     threads,
                     &p.masks,
-                    &buf.weighted,
+                    weighted,
                     &p.families,
-                    &buf.flips,
+                    flips,
                     &p.weights,
                     d,
-                    &mut buf.mean_acc,
+                    mean_acc,
                     &mut est.mmse,
+                    also,
                 );
             }
             Evaluation::EachParticle => {
-                weighted_mask_mean(threads, &buf.weighted, &p.weights, d, &mut est.mmse);
+                weighted_mask_mean(threads, weighted, &p.weights, d, &mut est.mmse, also);
             }
         }
-        weighted_prediction(
-            threads,
-            &buf.predictions,
-            &p.weights,
-            n_out,
-            &mut est.mixture,
-        );
+        if in_items {
+            weighted_prediction(threads, predictions, &p.weights, n_out, mixture);
+        }
     }
 
-    /// Resample when the ESS is below `τN` (only the ancestors are drawn, see
-    /// [`MaskSet`]), keep the step's weights and predictions, and make the weighted
-    /// particles the current ones. Returns whether it resampled.
-    fn resample(&mut self) -> bool {
-        let n = self.config.n_particles;
-        let resampled = self.estimates.ess < self.config.ess_threshold * n as f64;
-        if resampled {
-            let mut rng = Rng::stream(self.config.seed, Domain::Resample, self.particles.steps, 0);
-            crate::resample::resample(
-                self.config.resampling,
-                &self.particles.weights,
-                &mut rng,
-                &mut self.step.ancestors,
-            );
-        }
+    /// After the estimates: keep the step's weights and predictions, and make the
+    /// weighted particles the current ones (from the ancestors [`SmcdFilter::estimate`]
+    /// drew, when `resampled`).
+    fn advance(&mut self, resampled: bool) {
         self.estimates
             .step_weights
             .copy_from_slice(&self.particles.weights);
@@ -657,7 +681,6 @@ impl SmcdFilter {
         );
         let ancestors = resampled.then_some(&self.step.ancestors[..]);
         self.particles.advance(&mut self.step.weighted, ancestors);
-        resampled
     }
 
     /// Predict at `x` (length `n_in`) into `out` (length `n_out`).

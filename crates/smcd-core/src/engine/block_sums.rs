@@ -1,6 +1,7 @@
 //! Layer 1 of the prefix from prefix sums over blocks of layer-0 units (two inputs, ReLU).
 
 use crate::mlp::{Activation, MaskedMlp};
+use crate::team::{Threads, chunks_mut, for_each_chunk_mut};
 
 /// Units of layer 0 per block of [`BlockSums`].
 pub(super) const SUM_BLOCK: usize = 16;
@@ -85,8 +86,11 @@ impl BlockSums {
     /// plain product must still add: nothing for their live units, and minus the would-be
     /// value and tangents `-(w_k · x + b_k, w_k)` for their dead ones (a block sum counts
     /// every unit), so a block costs at most half its columns. Returns whether there was
-    /// any run (`acc` is untouched otherwise). Inlined, so that it runs under the
-    /// caller's vector instructions.
+    /// any run (`acc` is untouched otherwise). The runs are found first (`runs`: scratch),
+    /// then summed in items of [`RUN_ROWS`] rows of layer 1 as `threads` says, each row's
+    /// sums over the runs in order (the same values on any split). Inlined, so that the
+    /// search runs under the caller's vector instructions.
+    #[allow(clippy::too_many_arguments)]
     #[inline(always)]
     pub(super) fn take_live_runs(
         &self,
@@ -95,6 +99,8 @@ impl BlockSums {
         n0: usize,
         n1: usize,
         acc: &mut [f64],
+        runs: &mut Vec<(usize, usize)>,
+        threads: Threads<'_>,
     ) -> bool {
         let blocks = n0.div_ceil(SUM_BLOCK);
         let range = |t: usize| t * SUM_BLOCK..((t + 1) * SUM_BLOCK).min(n0);
@@ -103,8 +109,7 @@ impl BlockSums {
             let len = r.len();
             2 * src[r].iter().filter(|&&h| h > 0.0).count() > len
         };
-        let (x0, x1) = (f64::from(x[0]), f64::from(x[1]));
-        let mut any = false;
+        runs.clear();
         let mut t = 0;
         while t < blocks {
             let t0 = t;
@@ -126,22 +131,46 @@ impl BlockSums {
                 t += 1;
                 continue;
             }
-            if !any {
-                acc.fill(0.0);
-                any = true;
-            }
-            let at = |t: usize, c: usize| &self.sums[(t * 3 + c) * n1..(t * 3 + c + 1) * n1];
-            let (hi0, hi1, hib) = (at(t, 0), at(t, 1), at(t, 2));
-            let (lo0, lo1, lob) = (at(t0, 0), at(t0, 1), at(t0, 2));
-            let (value, tangents) = acc.split_at_mut(n1);
-            let (g0, g1) = tangents.split_at_mut(n1);
-            for r in 0..n1 {
-                let (d0, d1) = (hi0[r] - lo0[r], hi1[r] - lo1[r]);
-                value[r] += x0 * d0 + x1 * d1 + (hib[r] - lob[r]);
-                g0[r] += d0;
-                g1[r] += d1;
-            }
+            runs.push((t0, t));
         }
-        any
+        if runs.is_empty() {
+            return false;
+        }
+        let (x0, x1) = (f64::from(x[0]), f64::from(x[1]));
+        let runs = &runs[..];
+        let (value, tangents) = acc[..3 * n1].split_at_mut(n1);
+        let (g0, g1) = tangents.split_at_mut(n1);
+        let parts = (
+            chunks_mut(value, RUN_ROWS),
+            chunks_mut(g0, RUN_ROWS),
+            chunks_mut(g1, RUN_ROWS),
+        );
+        for_each_chunk_mut(threads, parts, |i, (value, g0, g1)| {
+            let (r0, len) = (i * RUN_ROWS, value.len());
+            crate::kernels::with_simd(
+                #[inline(always)]
+                || {
+                    value.fill(0.0);
+                    g0.fill(0.0);
+                    g1.fill(0.0);
+                    for &(t0, t) in runs {
+                        let at = |t: usize, c: usize| &self.sums[(t * 3 + c) * n1 + r0..][..len];
+                        let (hi0, hi1, hib) = (at(t, 0), at(t, 1), at(t, 2));
+                        let (lo0, lo1, lob) = (at(t0, 0), at(t0, 1), at(t0, 2));
+                        for r in 0..len {
+                            let (d0, d1) = (hi0[r] - lo0[r], hi1[r] - lo1[r]);
+                            value[r] += x0 * d0 + x1 * d1 + (hib[r] - lob[r]);
+                            g0[r] += d0;
+                            g1[r] += d1;
+                        }
+                    }
+                },
+            );
+        });
+        true
     }
 }
+
+/// Rows of layer 1 per parallel item of [`BlockSums::take_live_runs`]'s sums (d = 1024:
+/// four items, where one pass over the rows alone took about 6 µs of a 150 µs step).
+const RUN_ROWS: usize = 256;

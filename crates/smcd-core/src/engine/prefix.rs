@@ -9,7 +9,7 @@ use crate::kernels::{
 use crate::mlp::{Activation, MaskEntry, MaskedMlp, Workspace};
 use crate::team::Threads;
 
-use super::block_sums::BlockSums;
+use super::block_sums::{BlockSums, SUM_BLOCK};
 
 /// Layers `0 ..= end` of a network, their weights repacked, and their last output.
 #[derive(Debug)]
@@ -29,6 +29,8 @@ pub(super) struct Prefix {
     block_sums: Option<BlockSums>,
     /// The runs' share of layer 1 with block sums, `[value | ∂/∂x_0 | ∂/∂x_1]`.
     block_sum_acc: Vec<f64>,
+    /// Scratch: the runs of [`BlockSums::take_live_runs`].
+    block_runs: Vec<(usize, usize)>,
     panel_scratch: PanelScratch,
     /// Layer 0's weight transposed (`n_in × n_out`, in the block sums' unit order when
     /// there are block sums) when its rows are shorter than [`SHORT_ROWS`] and
@@ -119,6 +121,8 @@ impl Prefix {
                 Vec::new()
             },
             block_sums,
+            // At most one run per two blocks (runs are apart), so a step allocates nothing.
+            block_runs: Vec::with_capacity(model.layers[0].n_out.div_ceil(SUM_BLOCK) / 2 + 1),
             panel_scratch: PanelScratch::with_capacity(mw, mw, 4),
             input: vec![0.0; mw * 4],
             output: vec![0.0; mw * 4],
@@ -184,7 +188,10 @@ impl Prefix {
                 // entries are cleared, so the panel product reads only the others.
                 let acc = &mut self.block_sum_acc;
                 let runs = match (l, &self.block_sums) {
-                    (1, Some(bs)) => bs.take_live_runs(x, src, layer.n_in, layer.n_out, acc),
+                    (1, Some(bs)) => {
+                        let (n0, n1, runs) = (layer.n_in, layer.n_out, &mut self.block_runs);
+                        bs.take_live_runs(x, src, n0, n1, acc, runs, threads)
+                    }
                     _ => false,
                 };
                 #[cfg(target_arch = "x86_64")]
@@ -396,7 +403,8 @@ mod tests {
                     }
                 }
                 let mut acc = vec![0.0f64; 3 * 64];
-                if bs.take_live_runs(&x, &mut src, 200, 64, &mut acc) {
+                let mut runs = Vec::new();
+                if bs.take_live_runs(&x, &mut src, 200, 64, &mut acc, &mut runs, Threads::Seq) {
                     with_runs += 1;
                 }
                 let n1 = 64;

@@ -88,8 +88,7 @@ impl ObsNoise {
             .enumerate()
         {
             let acc = eight(z, y, &self.inv_var);
-            let sq =
-                ((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7]));
+            let sq = lanes_total(&acc);
             let ll = self.log_norm - 0.5 * sq;
             let ll = if ll.is_nan() { f64::NEG_INFINITY } else { ll };
             *o = log_weights[k] + ll;
@@ -282,7 +281,7 @@ fn lanes_sum(v: &[f64], f: impl Fn(f64) -> f64) -> f64 {
     lanes_total(&sums)
 }
 
-/// The partial sums of [`normalise`].
+/// The partial sums of [`normalise`] and of each particle's squared errors ([`squares`]).
 const LANES: usize = 8;
 
 /// `((s0 + s1) + (s2 + s3)) + ((s4 + s5) + (s6 + s7))`.

@@ -80,15 +80,11 @@ pub(super) fn weighted_prediction(
                 let at = (preds, weights, n_out, i * MIXTURE_ITEM);
                 // SAFETY: the CPU has AVX-512F.
                 unsafe {
+                    // An item holds at most MIXTURE_ITEM = 24 outputs: three registers.
                     match out.len().div_ceil(8) {
                         1 => mixture_sums_avx512::<1>(at, out),
                         2 => mixture_sums_avx512::<2>(at, out),
-                        3 => mixture_sums_avx512::<3>(at, out),
-                        4 => mixture_sums_avx512::<4>(at, out),
-                        5 => mixture_sums_avx512::<5>(at, out),
-                        6 => mixture_sums_avx512::<6>(at, out),
-                        7 => mixture_sums_avx512::<7>(at, out),
-                        _ => mixture_sums_avx512::<8>(at, out),
+                        _ => mixture_sums_avx512::<3>(at, out),
                     }
                 }
             },
@@ -137,6 +133,7 @@ unsafe fn mixture_sums_avx512<const V: usize>(
     use std::arch::x86_64::*;
     let len = out.len();
     assert!(len <= 8 * V && len > 8 * (V - 1) && o0 + len <= n_out);
+    assert!(8 * V <= MIXTURE_ITEM);
     assert!(preds.len() >= weights.len() * n_out);
     let last = (1u16 << (len - 8 * (V - 1))) - 1;
     let mut acc = [_mm512_setzero_pd(); V];
@@ -152,9 +149,9 @@ unsafe fn mixture_sums_avx512<const V: usize>(
             *a = _mm512_add_pd(*a, _mm512_mul_pd(wv, p));
         }
     }
-    let mut sums = [0.0f64; 64];
+    let mut sums = [0.0f64; MIXTURE_ITEM];
     for (v, a) in acc.iter().enumerate() {
-        // SAFETY: 8 lanes at `8 v < 64`.
+        // SAFETY: 8 lanes at `8 v`, `8 (v + 1) <= MIXTURE_ITEM` (asserted).
         unsafe { _mm512_storeu_pd(sums.as_mut_ptr().add(8 * v), *a) };
     }
     for (o, &s) in out.iter_mut().zip(&sums) {

@@ -632,14 +632,13 @@ impl SmcdFilter {
         } = buf;
         let (mixture, predictions) = (&mut est.mixture, &predictions[..]);
         let in_items = mixture_in_items(n_out);
-        let mut also_mixture = (!in_items).then_some(&mut *mixture);
         let also = || {
             if resample {
                 let mut rng = Rng::stream(seed, Domain::Resample, p.steps, 0);
                 crate::resample::resample(method, &p.weights, &mut rng, ancestors);
             }
-            if let Some(out) = also_mixture.take() {
-                weighted_prediction(Threads::Seq, predictions, &p.weights, n_out, out);
+            if !in_items {
+                weighted_prediction(Threads::Seq, predictions, &p.weights, n_out, mixture);
             }
         };
         match evaluation {
